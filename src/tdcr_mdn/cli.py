@@ -1,0 +1,106 @@
+"""The ``tdcr-mdn`` command line: one entry point, one subcommand per capability.
+
+Errors a user can cause print one line, ``tdcr-mdn: error: ...``, and exit with status 2;
+results go to stdout as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+
+from tdcr_mdn.errors import TdcrError
+
+# Options whose value is a comma-separated list that may start with a minus sign: argparse
+# would take "-0.01,0.02" for an option, so such values are joined as "--opt=value" first.
+_LIST_OPTIONS = ("--tensions", "--displacements", "--gravity", "--tip-force", "--tip-moment")
+
+
+def _number_list(text: str) -> list[float]:
+    try:
+        values = [float(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers")
+    if not values:
+        raise argparse.ArgumentTypeError("expected at least one number")
+    return values
+
+
+def _join_negative_values(argv: Sequence[str]) -> list[str]:
+    out: list[str] = []
+    args = list(argv)
+    i = 0
+    while i < len(args):
+        if args[i] in _LIST_OPTIONS and i + 1 < len(args) and args[i + 1].startswith("-"):
+            out.append(f"{args[i]}={args[i + 1]}")
+            i += 2
+        else:
+            out.append(args[i])
+            i += 1
+    return out
+
+
+def _robot_shape(args: argparse.Namespace) -> int:
+    from tdcr_mdn.robot import CosseratRod, load_robot_spec
+
+    rod = CosseratRod(load_robot_spec(args.robot))
+    loads = {"gravity": args.gravity, "tip_force": args.tip_force, "tip_moment": args.tip_moment}
+    if args.tensions is not None:
+        shape = rod.solve_tensions(args.tensions, **loads)
+    else:
+        shape = rod.solve_displacements(args.displacements, **loads)
+    json.dump(shape.to_json(), sys.stdout, indent=None if args.compact else 1)
+    sys.stdout.write("\n")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="tdcr-mdn",
+        description="Uncertainty-aware kinematics of tendon-driven continuum robots.",
+    )
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    shape = commands.add_parser(
+        "robot-shape",
+        help="Cosserat rod shape of a robot for tendon tensions or displacements (JSON)",
+        description=(
+            "Solve the Cosserat rod statics of the robot in ROBOT.yaml and print JSON: "
+            '{"s", "positions", "rotations", "tendon_lengths", "tensions", "displacements"} '
+            "in metres and newtons, base frame, nodes from base to tip."
+        ),
+    )
+    shape.add_argument("--robot", required=True, metavar="ROBOT.yaml", help="robot spec")
+    inputs = shape.add_mutually_exclusive_group(required=True)
+    inputs.add_argument("--tensions", type=_number_list, metavar="T1,T2,...",
+                        help="tendon tensions, N")
+    inputs.add_argument("--displacements", type=_number_list, metavar="D1,D2,...",
+                        help="tendon displacements, m (positive = pulled)")
+    shape.add_argument("--gravity", type=_number_list, metavar="GX,GY,GZ",
+                       help="gravity in the base frame, m/s^2 (default: none)")
+    shape.add_argument("--tip-force", type=_number_list, metavar="FX,FY,FZ",
+                       help="external force at the tip, base frame, N")
+    shape.add_argument("--tip-moment", type=_number_list, metavar="MX,MY,MZ",
+                       help="external moment at the tip, base frame, N m")
+    shape.add_argument("--compact", action="store_true", help="print JSON on one line")
+    shape.set_defaults(handler=_robot_shape)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
+    try:
+        return args.handler(args)
+    except TdcrError as error:
+        parser.exit(2, f"tdcr-mdn: error: {error}\n")
+    except BrokenPipeError:  # e.g. piped into `head`: not an error of ours
+        sys.stderr.close()
+        return 0
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,242 @@
+"""Cosserat rod statics of a tendon-driven continuum robot with general tendon routing.
+
+The model of Rucker & Webster (IEEE T-RO 27(6), 2011): a rod with shear and extension (strain
+v) and bending and torsion (curvature u), stiffness K_se = diag(GA, GA, EA) and
+K_bt = diag(EI, EI, GJ), loaded by frictionless tendons routed along any polynomial path and
+terminated at the tip. Two inputs:
+
+* tensions (N) -> shape: with no external load the base wrench follows from the tensions (one
+  fixed-point solve), then one fixed-step RK4 pass; gravity or a tip wrench need shooting;
+* displacements (m) -> tensions -> shape: a tendon's displacement is the shortening of its path
+  relative to the straight, unloaded robot; taut tendons take up exactly the commanded length,
+  slack ones carry no tension, none exceeds its max_tension (see ``_kernels``).
+
+The compiled loops live in ``_kernels``; this module holds the spec-derived constants and the
+public, validated API.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from tdcr_mdn.errors import TdcrError
+from tdcr_mdn.robot import _kernels
+from tdcr_mdn.robot.spec import RobotSpec
+
+STANDARD_GRAVITY = 9.80665  # m/s^2
+
+
+@dataclass(frozen=True)
+class RobotShape:
+    """A solved configuration (SI units; arrays indexed by backbone node from base to tip).
+
+    s: (N+1,) reference arc length, m; positions: (N+1, 3), m, base frame; rotations:
+    (N+1, 3, 3), body -> base; strains: (N+1, 6), (v, u) with v dimensionless and u in rad/m;
+    tendon_lengths: (M,) path length of each tendon from base to tip, m; tensions: (M,), N;
+    displacements: (M,) path shortening against the straight unloaded robot, m (equal to the
+    commanded value for a taut tendon, larger for a slack one, smaller at max_tension);
+    compliance: (M, M) d(displacement)/d(tension) at this state, m/N, when the solve computed it.
+    """
+
+    s: np.ndarray
+    positions: np.ndarray
+    rotations: np.ndarray
+    strains: np.ndarray
+    tendon_lengths: np.ndarray
+    tensions: np.ndarray
+    displacements: np.ndarray
+    compliance: np.ndarray | None = None
+    iterations: int = 0
+
+    @property
+    def tip(self) -> np.ndarray:
+        """Tip position, m."""
+        return self.positions[-1]
+
+    def to_json(self) -> dict:
+        """The CLI's JSON: s, positions, rotations, tendon_lengths, tensions (+ displacements)."""
+        return {
+            "s": self.s.tolist(),
+            "positions": self.positions.tolist(),
+            "rotations": self.rotations.tolist(),
+            "tendon_lengths": self.tendon_lengths.tolist(),
+            "tensions": self.tensions.tolist(),
+            "displacements": self.displacements.tolist(),
+        }
+
+
+def _vector3(value: Sequence[float] | None, name: str) -> np.ndarray:
+    if value is None:
+        return np.zeros(3)
+    out = np.asarray(value, dtype=float).reshape(-1)
+    if out.shape != (3,) or not np.all(np.isfinite(out)):
+        raise TdcrError(f"{name}: expected 3 finite numbers, got {value!r}")
+    return out
+
+
+class CosseratRod:
+    """The statics model of one robot spec. Thread-compatible, not thread-safe (scratch buffers).
+
+    >>> rod = CosseratRod(load_robot_spec("config/robot.yaml"))
+    >>> shape = rod.solve_tensions([2.0, 0.0, 0.0, 0.0])
+    >>> shape = rod.solve_displacements([0.01, -0.01, -0.01, 0.0])
+    """
+
+    def __init__(self, spec: RobotSpec):
+        self.spec = spec
+        b = spec.backbone
+        self.n_steps = b.steps
+        self.step = b.length / self.n_steps
+        self.length = b.length
+        g_mod = b.shear_modulus
+        self.kse = np.array([g_mod * b.area, g_mod * b.area, b.youngs_modulus * b.area])
+        self.kbt = np.array(
+            [
+                b.youngs_modulus * b.second_moment,
+                b.youngs_modulus * b.second_moment,
+                g_mod * 2.0 * b.second_moment,
+            ]
+        )
+        m = spec.n_tendons
+        s_table = np.linspace(0.0, b.length, 2 * self.n_steps + 1)
+        table = np.stack([t.routing(s_table) for t in spec.tendons], axis=1)
+        self._table = np.ascontiguousarray(table)  # (2N+1, M, 9)
+        self.s = s_table[::2].copy()
+        size = _kernels.STATE + m
+        self._nodes = np.zeros((self.n_steps + 1, size))
+        self._scratch_nodes = np.zeros_like(self._nodes)
+        self._work = np.zeros((6, size))
+        self._y0 = np.zeros(size)
+        self._aux = np.zeros(96 + 7 * m + m * m + 8)
+        self._stats = np.zeros(4)
+        self._tau_max = spec.max_tensions
+        self._limits = spec.displacement_limits
+        self._zero3 = np.zeros(3)
+        self._zero_m = np.zeros(m)
+        # Path lengths of the straight, unloaded robot (the zero of every displacement),
+        # computed by the same integrator so that zero tension gives exactly zero displacement.
+        self.straight_lengths = self._integrate(np.zeros(m))[-1, _kernels.STATE:].copy()
+
+    # -- internals -----------------------------------------------------------------------------
+
+    def _integrate(self, tau, loads=None, nodes=None):
+        nodes = self._nodes if nodes is None else nodes
+        fe, f_tip, l_tip = loads if loads is not None else (self._zero3,) * 3
+        n = _kernels.solve_shape(self._table, self.step, self.length, tau, self.kse, self.kbt,
+                                 fe, f_tip, l_tip, loads is not None, nodes, self._work, self._y0,
+                                 self._aux)
+        if n < 0:
+            raise TdcrError(f"tensions {tau.tolist()} N: the Cosserat solve did not converge")
+        return nodes
+
+    def _loads(self, gravity, tip_force, tip_moment):
+        """(distributed force N/m, tip force N, tip moment N m), or None when there is no load."""
+        if gravity is None and tip_force is None and tip_moment is None:
+            return None
+        loads = (
+            self.spec.linear_mass * _vector3(gravity, "gravity"),
+            _vector3(tip_force, "tip_force"),
+            _vector3(tip_moment, "tip_moment"),
+        )
+        return loads if any(np.any(x) for x in loads) else None
+
+    def _shape(self, tau, nodes, compliance=None, iterations=0) -> RobotShape:
+        nodes = nodes.copy()  # one copy; the fields are views of it
+        lengths = nodes[-1, _kernels.STATE:]
+        return RobotShape(
+            s=self.s,
+            positions=nodes[:, 0:3],
+            rotations=nodes[:, 3:12].reshape(-1, 3, 3),
+            strains=nodes[:, 12:18],
+            tendon_lengths=lengths,
+            tensions=tau,
+            displacements=self.straight_lengths - lengths,
+            compliance=compliance,
+            iterations=iterations,
+        )
+
+    def _check_input(self, values, name: str, lower: np.ndarray, upper: np.ndarray, unit: str,
+                     limit_field: str) -> np.ndarray:
+        """A copy of values as an (M,) float array within [lower, upper], or TdcrError."""
+        arr = np.array(values, dtype=float).reshape(-1)
+        m = self.spec.n_tendons
+        if arr.shape != (m,):
+            raise TdcrError(
+                f"expected {m} {name} (one per tendon in {self.spec.source}), got {arr.size}"
+            )
+        ok = (arr >= lower) & (arr <= upper)  # false for NaN too
+        if not ok.all():
+            i = int(np.argmin(ok))
+            if not np.isfinite(arr[i]):
+                raise TdcrError(f"{name}[{i}] = {arr[i]} is not a finite number")
+            raise TdcrError(
+                f"{name}[{i}] = {arr[i]} {unit} is outside [{lower[i]}, {upper[i]}] "
+                f"(tendons[{i}].{limit_field} in {self.spec.source})"
+            )
+        return arr
+
+    # -- public API ----------------------------------------------------------------------------
+
+    def solve_tensions(
+        self,
+        tensions: Sequence[float] | np.ndarray,
+        *,
+        gravity: Sequence[float] | None = None,
+        tip_force: Sequence[float] | None = None,
+        tip_moment: Sequence[float] | None = None,
+    ) -> RobotShape:
+        """Shape for tendon tensions (N, each in [0, max_tension]).
+
+        gravity: acceleration vector in the base frame, m/s^2 (e.g. (0, 0, -9.80665)), acting on
+        the backbone and the disks (smeared along it); tip_force (N) and tip_moment (N m) act at
+        the tip, in the base frame.
+        """
+        tau = self._check_input(tensions, "tensions", self._zero_m, self._tau_max, "N",
+                                "max_tension")
+        nodes = self._integrate(tau, self._loads(gravity, tip_force, tip_moment))
+        return self._shape(tau, nodes)
+
+    def solve_displacements(
+        self,
+        displacements: Sequence[float] | np.ndarray,
+        *,
+        warm_start: RobotShape | None = None,
+        gravity: Sequence[float] | None = None,
+        tip_force: Sequence[float] | None = None,
+        tip_moment: Sequence[float] | None = None,
+        tolerance: float = 1e-9,
+        max_iterations: int = 50,
+    ) -> RobotShape:
+        """Shape for commanded tendon displacements (m, within each displacement_limits).
+
+        warm_start: a previous solution (e.g. the last state along a path); its tensions and
+        compliance start the solve. tolerance: on each tendon's length, m.
+        """
+        q = self._check_input(displacements, "displacements", self._limits[:, 0],
+                              self._limits[:, 1], "m", "displacement_limits")
+        loads = self._loads(gravity, tip_force, tip_moment)
+        fe, f_tip, l_tip = loads if loads is not None else (self._zero3,) * 3
+        m = q.size
+        if warm_start is not None and warm_start.compliance is not None:
+            tau = warm_start.tensions.astype(float).copy()
+            compliance = warm_start.compliance.copy()
+            have = True
+        else:
+            tau = np.zeros(m)
+            compliance = np.zeros((m, m))
+            have = False
+        _kernels.solve_displacements(
+            self._table, self.step, self.length, tau, self.kse, self.kbt, fe, f_tip, l_tip,
+            loads is not None, self._nodes, self._work, self._y0, self._aux, self.straight_lengths - q,
+            self._tau_max, compliance, have, self._scratch_nodes, tolerance, max_iterations,
+            self._stats,
+        )
+        if self._stats[2] != 1.0:
+            raise TdcrError(
+                f"displacements {q.tolist()} m: the tension solve did not converge "
+                f"(residual {self._stats[3]:.3g} m after {int(self._stats[0])} iterations)"
+            )
+        return self._shape(tau, self._nodes, compliance, int(self._stats[0]))

@@ -1,0 +1,64 @@
+$schema: "https://json-schema.org/draft/2020-12/schema"
+title: Tendon-driven continuum robot spec
+description: >
+  Geometry, material and tendon routing of a tendon-driven continuum robot. SI units throughout
+  (metres, pascals, newtons, radians, kg/m^3). The base is at the origin and the unloaded robot
+  is straight along +z.
+type: object
+additionalProperties: false
+required: [backbone, disks, tendons]
+properties:
+  backbone:
+    type: object
+    additionalProperties: false
+    required: [length, ds, outer_radius, inner_radius, youngs_modulus, poisson_ratio]
+    properties:
+      length: {type: number, exclusiveMinimum: 0, description: "backbone length, m"}
+      ds: {type: number, exclusiveMinimum: 0, description: "integration step along the backbone, m"}
+      outer_radius: {type: number, exclusiveMinimum: 0, description: "m"}
+      inner_radius: {type: number, minimum: 0, description: "m (0 for a solid rod)"}
+      youngs_modulus: {type: number, exclusiveMinimum: 0, description: "Pa"}
+      poisson_ratio: {type: number, exclusiveMinimum: -1, exclusiveMaximum: 0.5}
+      density:
+        type: number
+        exclusiveMinimum: 0
+        default: 1210.0
+        description: "kg/m^3, used only for gravity (default: TPU)"
+  disks:
+    type: object
+    additionalProperties: false
+    required: [count, radius, thickness]
+    properties:
+      count: {type: integer, minimum: 0, description: "separator disks, evenly spaced, the last at the tip"}
+      radius: {type: number, exclusiveMinimum: 0, description: "m"}
+      thickness: {type: number, exclusiveMinimum: 0, description: "m"}
+      density:
+        type: number
+        exclusiveMinimum: 0
+        default: 1210.0
+        description: "kg/m^3, used only for gravity (default: TPU)"
+  tendons:
+    type: array
+    minItems: 1
+    items:
+      type: object
+      additionalProperties: false
+      required: [angle, distance, displacement_limits, max_tension]
+      properties:
+        angle:
+          description: "angle(s) = sum_k angle[k] s^k, rad (s in m)"
+          type: array
+          minItems: 1
+          items: {type: number}
+        distance:
+          description: "distance(s) = sum_k distance[k] s^k from the backbone axis, m"
+          type: array
+          minItems: 1
+          items: {type: number}
+        displacement_limits:
+          description: "[min, max] commanded displacement, m (negative = slack given)"
+          type: array
+          minItems: 2
+          maxItems: 2
+          items: {type: number}
+        max_tension: {type: number, exclusiveMinimum: 0, description: "N"}

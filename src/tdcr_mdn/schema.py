@@ -1,0 +1,102 @@
+"""Validation of YAML documents (robot specs, workflow configs) against JSON schemas.
+
+One mechanism for every schema in the project: defaults from the schema are filled in, then the
+document is validated, and the first problem becomes a one-line :class:`TdcrError` that names the
+source file and the dotted path of the field (``tendons[2].max_tension``).
+"""
+
+from __future__ import annotations
+
+import copy
+import re
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import yaml
+
+from tdcr_mdn.errors import TdcrError
+
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that reads YAML 1.2 floats: PyYAML (YAML 1.1) takes ``9.1e7`` for a string."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(
+        r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+        |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+        |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+        |[-+]?\.(?:inf|Inf|INF)
+        |\.(?:nan|NaN|NAN))$""",
+        re.X,
+    ),
+    list("-+0123456789."),
+)
+
+
+def load_yaml(path: str | Path, what: str = "file") -> Any:
+    """Read a YAML file, turning a missing file or a syntax error into a one-line TdcrError."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise TdcrError(f"{path}: {what} not found") from None
+    except OSError as error:
+        raise TdcrError(f"{path}: cannot read {what}: {error.strerror}") from None
+    try:
+        return yaml.load(text, Loader=_Loader)  # noqa: S506 (a SafeLoader)
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
+        problem = getattr(error, "problem", None) or str(error).splitlines()[0]
+        raise TdcrError(f"{path}: not valid YAML{where}: {problem}") from None
+
+
+def field_path(parts: Any) -> str:
+    """Format a jsonschema path deque as ``a.b[2].c``."""
+    text = ""
+    for part in parts:
+        text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))
+    return text or "(top level)"
+
+
+def _fill_defaults(instance: Any, schema: Mapping[str, Any]) -> None:
+    if isinstance(instance, dict):
+        for key, sub in schema.get("properties", {}).items():
+            if key not in instance and "default" in sub:
+                instance[key] = copy.deepcopy(sub["default"])
+            if key in instance:
+                _fill_defaults(instance[key], sub)
+        extra = schema.get("additionalProperties")
+        if isinstance(extra, dict):
+            for key, value in instance.items():
+                if key not in schema.get("properties", {}):
+                    _fill_defaults(value, extra)
+    elif isinstance(instance, list) and isinstance(schema.get("items"), dict):
+        for item in instance:
+            _fill_defaults(item, schema["items"])
+
+
+def validate(document: Any, schema: Mapping[str, Any], source: str) -> Any:
+    """Return a copy of ``document`` with schema defaults filled in, or raise TdcrError.
+
+    ``source`` names the document in the message (a file path, or e.g. ``"--config"``).
+    """
+    if document is None:
+        document = {}
+    document = copy.deepcopy(document)
+    _fill_defaults(document, schema)
+    validator = jsonschema.Draft202012Validator(schema)
+    error = jsonschema.exceptions.best_match(validator.iter_errors(document))
+    if error is not None:
+        raise TdcrError(f"{source}: {field_path(error.absolute_path)}: {error.message}")
+    return document
+
+
+def load_schema(path: str | Path) -> dict[str, Any]:
+    schema = load_yaml(path, "schema")
+    jsonschema.Draft202012Validator.check_schema(schema)
+    return schema
