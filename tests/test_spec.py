@@ -1,0 +1,105 @@
+"""Robot specs: the paper's robot loads as documented; bad specs fail with one clear line."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+from conftest import spec_dict, straight_tendon
+
+from tdcr_mdn.errors import TdcrError
+from tdcr_mdn.robot import load_robot_spec, robot_spec_from_dict
+
+
+def test_the_paper_robot_loads_with_its_documented_values(paper_spec):
+    b = paper_spec.backbone
+    assert (b.length, b.ds, b.outer_radius, b.inner_radius) == (0.2, 0.005, 0.003, 0.0)
+    assert (b.youngs_modulus, b.poisson_ratio) == (9.1e7, 0.3)
+    assert b.steps == 40
+    assert paper_spec.disks.count == 9
+    assert paper_spec.n_tendons == 4
+    np.testing.assert_allclose(paper_spec.max_tensions, [9.73, 9.73, 9.73, 16.8125])
+    np.testing.assert_allclose(paper_spec.displacement_limits, [[-0.01, 0.04]] * 4)
+    assert paper_spec.tendons[3].angle == (3.6652, 47.124)
+    # round trip through the YAML format keeps every value
+    again = robot_spec_from_dict(paper_spec.to_dict(), "round trip")
+    assert again.to_dict() == paper_spec.to_dict()
+
+
+def test_routing_derivatives_match_finite_differences():
+    tendon = robot_spec_from_dict(
+        spec_dict([{"angle": [0.3, 20.0, -40.0], "distance": [0.006, 0.01, 0.05],
+                    "displacement_limits": [0, 0.01], "max_tension": 5}]),
+    ).tendons[0]
+    s = np.linspace(0.01, 0.19, 7)
+    h = 1e-5
+    rt = tendon.routing(s)
+    d1 = (tendon.routing(s + h)[:, 0:3] - tendon.routing(s - h)[:, 0:3]) / (2 * h)
+    d2 = (tendon.routing(s + h)[:, 3:6] - tendon.routing(s - h)[:, 3:6]) / (2 * h)
+    np.testing.assert_allclose(rt[:, 3:6], d1, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(rt[:, 6:9], d2, rtol=1e-5, atol=1e-6)
+    angle = np.arctan2(rt[:, 1], rt[:, 0])
+    np.testing.assert_allclose(np.unwrap(angle), 0.3 + 20 * s - 40 * s**2, atol=1e-12)
+
+
+def _broken(edit) -> dict:
+    data = spec_dict([straight_tendon()])
+    edit(data)
+    return data
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda d: d["backbone"].pop("length"), "backbone: 'length' is a required property"),
+        (lambda d: d["backbone"].update(youngs_modulus="stiff"),
+         "backbone.youngs_modulus: 'stiff' is not of type 'number'"),
+        (lambda d: d["backbone"].update(length=0.0),
+         "backbone.length: 0.0 is less than or equal to the minimum of 0"),
+        (lambda d: d["backbone"].update(length=-0.2), "backbone.length: -0.2"),
+        (lambda d: d["backbone"].update(inner_radius=0.004), "backbone.inner_radius: 0.004"),
+        (lambda d: d["backbone"].update(ds=0.5), "backbone.ds: 0.5 is longer"),
+        (lambda d: d["tendons"][0].update(max_tension="9"),
+         "tendons[0].max_tension: '9' is not of type 'number'"),
+        (lambda d: d["tendons"][0].update(displacement_limits=[0.04, -0.01]),
+         "tendons[0].displacement_limits: [0.04, -0.01] must be [min, max]"),
+        (lambda d: d["tendons"][0].update(displacement_limits=[0.01]),
+         "tendons[0].displacement_limits: [0.01] is too short"),
+        (lambda d: d["tendons"][0].update(distance=[0.02]), "tendons[0].distance: 0.02 m lies"),
+        (lambda d: d["tendons"][0].update(distance=[0.005, -0.1]), "tendons[0].distance: negative"),
+        (lambda d: d["disks"].update(count=2.5), "disks.count: 2.5 is not of type 'integer'"),
+        (lambda d: d["backbone"].update(lenght=0.2), "backbone: Additional properties"),
+        (lambda d: d.update(tendons=[]), "tendons: [] should be non-empty"),
+    ],
+)
+def test_a_bad_spec_gives_one_line_naming_the_field(edit, message):
+    with pytest.raises(TdcrError) as error:
+        robot_spec_from_dict(_broken(edit), "robot.yaml")
+    text = str(error.value)
+    assert text.startswith("robot.yaml: ")
+    assert message in text
+    assert "\n" not in text
+
+
+def test_file_errors_name_the_file(tmp_path):
+    with pytest.raises(TdcrError, match="missing.yaml: robot spec not found"):
+        load_robot_spec(tmp_path / "missing.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("backbone: {length: 0.2\n")
+    with pytest.raises(TdcrError, match=r"bad.yaml: not valid YAML \(line"):
+        load_robot_spec(bad)
+    empty = tmp_path / "empty.yaml"
+    empty.write_text("")
+    with pytest.raises(TdcrError, match="empty.yaml: .*'backbone' is a required property"):
+        load_robot_spec(empty)
+
+
+def test_yaml_1_2_floats_and_optional_densities(tmp_path):
+    data = spec_dict([straight_tendon()])
+    text = yaml.safe_dump(data).replace("91000000.0", "9.1e7")
+    assert "9.1e7" in text
+    path = tmp_path / "robot.yaml"
+    path.write_text(text)
+    spec = load_robot_spec(path)
+    assert spec.backbone.youngs_modulus == 9.1e7
+    assert spec.backbone.density == 1210.0  # default, used only for gravity
