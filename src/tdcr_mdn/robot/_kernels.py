@@ -31,7 +31,7 @@ from numba import njit
 STATE = 18
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
+@njit(cache=True, error_model="numpy", fastmath=True, inline="always")
 def _deriv(y, table, row, tau, kse, kbt, fe, dy):
     """dy/ds at state y; table[row] is the (M, 9) routing at this s; fe the distributed force, N/m."""
     m_tendons = table.shape[1]
@@ -192,7 +192,7 @@ def _deriv(y, table, row, tau, kse, kbt, fe, dy):
     dy[12], dy[13], dy[14], dy[15], dy[16], dy[17] = x0, x1, x2, x3, x4, x5
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"})
+@njit(cache=True, error_model="numpy", fastmath=True)
 def integrate(y0, table, h, tau, kse, kbt, fe, nodes, work):
     """Fixed-step RK4 from s = 0 to the tip; node states go to nodes (N + 1, 18 + M).
 
@@ -223,7 +223,7 @@ def integrate(y0, table, h, tau, kse, kbt, fe, nodes, work):
             nodes[k + 1, j] = y[j]
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"})
+@njit(cache=True, error_model="numpy", fastmath=True)
 def tendon_wrench(v, u, rt, tau, out):
     """Force and moment the tendons' ends would apply at a cut (body frame): out = (n, m).
 
@@ -250,7 +250,7 @@ def tendon_wrench(v, u, rt, tau, out):
         out[5] += x0 * f1 - x1 * f0
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"})
+@njit(cache=True, error_model="numpy", fastmath=True)
 def base_state_unloaded(rt0, tau, kse, kbt, length, vu, wrench):
     """Fixed-point solve of v(0), u(0) with no external load; returns iterations or -1.
 
@@ -279,7 +279,7 @@ def base_state_unloaded(rt0, tau, kse, kbt, length, vu, wrench):
     return -1
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"})
+@njit(cache=True, error_model="numpy", fastmath=True)
 def tip_residual(y_tip, rt_tip, tau, kse, kbt, f_tip, l_tip, wrench, res):
     """Tip boundary condition: internal wrench minus (tendon terminations + external tip load)."""
     v = y_tip[12:15]
@@ -298,7 +298,16 @@ def tip_residual(y_tip, rt_tip, tau, kse, kbt, f_tip, l_tip, wrench, res):
     res[5] = kbt[2] * u[2] - wrench[5]
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"})
+@njit(cache=True)
+def first_outside(values, lower, upper):
+    """Index of the first value outside [lower, upper] (NaN included), or -1."""
+    for i in range(values.shape[0]):
+        if not (lower[i] <= values[i] <= upper[i]):
+            return i
+    return -1
+
+
+@njit(cache=True, error_model="numpy", fastmath=True)
 def _set_initial(y0, vu):
     for j in range(STATE):
         y0[j] = 0.0
@@ -309,7 +318,7 @@ def _set_initial(y0, vu):
         y0[j] = 0.0
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"})
+@njit(cache=True, error_model="numpy", fastmath=True)
 def _lu_solve(a, b, n):
     """Solve the leading n x n block of a x = b in place (b <- x), partial pivoting; a is clobbered.
 
@@ -342,7 +351,7 @@ def _lu_solve(a, b, n):
     return True
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"})
+@njit(cache=True, error_model="numpy", fastmath=True)
 def solve_shape(table, h, length, tau, kse, kbt, fe, f_tip, l_tip, loaded, nodes, work, y0, aux):
     """Tension -> shape. Returns the number of integrations, or -1 if the solve failed.
 
@@ -435,7 +444,7 @@ def solve_shape(table, h, length, tau, kse, kbt, fe, f_tip, l_tip, loaded, nodes
     return -1
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"})
+@njit(cache=True, error_model="numpy", fastmath=True)
 def solve_displacements(
     table, h, length, tau, kse, kbt, fe, f_tip, l_tip, loaded, nodes, work, y0, aux,
     avail, tau_max, compliance, have_compliance, scratch_nodes, tol, max_iter, stats,

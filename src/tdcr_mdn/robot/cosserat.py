@@ -29,7 +29,7 @@ from tdcr_mdn.robot.spec import RobotSpec
 STANDARD_GRAVITY = 9.80665  # m/s^2
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class RobotShape:
     """A solved configuration (SI units; arrays indexed by backbone node from base to tip).
 
@@ -161,15 +161,16 @@ class CosseratRod:
     def _check_input(self, values, name: str, lower: np.ndarray, upper: np.ndarray, unit: str,
                      limit_field: str) -> np.ndarray:
         """A copy of values as an (M,) float array within [lower, upper], or TdcrError."""
-        arr = np.array(values, dtype=float).reshape(-1)
+        arr = np.array(values, dtype=float)
+        if arr.ndim != 1:
+            arr = arr.reshape(-1)
         m = self.spec.n_tendons
-        if arr.shape != (m,):
+        if arr.shape[0] != m:
             raise TdcrError(
                 f"expected {m} {name} (one per tendon in {self.spec.source}), got {arr.size}"
             )
-        ok = (arr >= lower) & (arr <= upper)  # false for NaN too
-        if not ok.all():
-            i = int(np.argmin(ok))
+        i = _kernels.first_outside(arr, lower, upper)  # NaN counts as outside
+        if i >= 0:
             if not np.isfinite(arr[i]):
                 raise TdcrError(f"{name}[{i}] = {arr[i]} is not a finite number")
             raise TdcrError(
