@@ -34,8 +34,14 @@ def test_robot_shape_from_tensions_prints_the_documented_json():
 
 
 def test_robot_shape_from_negative_displacements():
-    result = run("robot-shape", "--robot", str(PAPER_ROBOT), "--displacements",
-                 "-0.01,0.015,-0.01,0", "--compact")
+    result = run(
+        "robot-shape",
+        "--robot",
+        str(PAPER_ROBOT),
+        "--displacements",
+        "-0.01,0.015,-0.01,0",
+        "--compact",
+    )
     assert result.returncode == 0, result.stderr
     out = json.loads(result.stdout)
     assert out["tensions"][0] == 0.0 and out["tensions"][1] > 0.0
@@ -45,8 +51,11 @@ def test_robot_shape_from_negative_displacements():
 
 def test_robot_shape_on_any_spec_in_the_format(tmp_path):
     spec = tmp_path / "two.yaml"
-    spec.write_text(yaml.safe_dump(spec_dict([straight_tendon(0.0), straight_tendon(np.pi)],
-                                             length=0.1, ds=0.002)))
+    spec.write_text(
+        yaml.safe_dump(
+            spec_dict([straight_tendon(0.0), straight_tendon(np.pi)], length=0.1, ds=0.002)
+        )
+    )
     result = run("robot-shape", "--robot", str(spec), "--displacements=0.005,-0.005")
     assert result.returncode == 0, result.stderr
     out = json.loads(result.stdout)

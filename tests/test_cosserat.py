@@ -52,17 +52,21 @@ def test_one_straight_tendon_bends_a_circular_arc(angle, tension):
     direction = np.array([np.cos(angle), np.sin(angle), 0.0])
     axis = np.array([-np.sin(angle), np.cos(angle), 0.0])
     s = shape.s[:, None]
-    expected = stretch * ((1 - np.cos(kappa * s)) / kappa * direction + np.sin(kappa * s) / kappa
-                          * np.array([0, 0, 1.0]))
+    expected = stretch * (
+        (1 - np.cos(kappa * s)) / kappa * direction
+        + np.sin(kappa * s) / kappa * np.array([0, 0, 1.0])
+    )
     # RK4 at the paper's 5 mm step: < 10 nm up to 1.2 rad of bending, < 1 um at 5.5 rad
     atol = 1e-8 if tension <= 5.0 else 1e-6
     np.testing.assert_allclose(shape.positions, expected, atol=atol)
     for k in (10, 25, 40):
-        np.testing.assert_allclose(shape.rotations[k], rodrigues(axis, kappa * shape.s[k]),
-                                   atol=20 * atol)
+        np.testing.assert_allclose(
+            shape.rotations[k], rodrigues(axis, kappa * shape.s[k]), atol=20 * atol
+        )
     np.testing.assert_allclose(shape.strains[:, 0:3], [[0, 0, stretch]] * len(s), atol=1e-12)
-    np.testing.assert_allclose(shape.strains[:, 3:6], np.outer(np.ones(len(s)), kappa * axis),
-                               rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(
+        shape.strains[:, 3:6], np.outer(np.ones(len(s)), kappa * axis), rtol=1e-9, atol=1e-9
+    )
     # the tendon's path: |u x r + v| = stretch - kappa D along the whole length
     np.testing.assert_allclose(shape.tendon_lengths, [L * (stretch - kappa * D)], rtol=1e-12)
 
@@ -74,10 +78,10 @@ def test_equal_tensions_on_symmetric_tendons_compress_it_straight():
     shape = rod.solve_tensions([tension] * 3)
     ea, _, _ = stiffness(rod)
     np.testing.assert_allclose(shape.positions[:, 0:2], 0.0, atol=1e-14)
-    np.testing.assert_allclose(shape.positions[:, 2], shape.s * (1 - 3 * tension / ea),
-                               rtol=1e-12)
-    np.testing.assert_allclose(shape.rotations, np.broadcast_to(np.eye(3), shape.rotations.shape),
-                               atol=1e-14)
+    np.testing.assert_allclose(shape.positions[:, 2], shape.s * (1 - 3 * tension / ea), rtol=1e-12)
+    np.testing.assert_allclose(
+        shape.rotations, np.broadcast_to(np.eye(3), shape.rotations.shape), atol=1e-14
+    )
 
 
 def test_zero_input_gives_the_straight_robot(paper_rod):
@@ -98,16 +102,22 @@ def test_straight_path_lengths_match_the_routing_geometry(paper_rod):
 
 
 def helical_rod(ds: float) -> CosseratRod:
-    helix = {"angle": [0.5, 40.0], "distance": [0.006, 0.02], "displacement_limits": [-0.01, 0.04],
-             "max_tension": 30.0}
+    helix = {
+        "angle": [0.5, 40.0],
+        "distance": [0.006, 0.02],
+        "displacement_limits": [-0.01, 0.04],
+        "max_tension": 30.0,
+    }
     return rod_from([straight_tendon(0.0), helix], ds=ds)
 
 
 def test_results_converge_at_fourth_order_as_ds_shrinks():
     tensions = [3.0, 5.0]
     reference = helical_rod(L / 320).solve_tensions(tensions).tip
-    errors = [np.linalg.norm(helical_rod(L / n).solve_tensions(tensions).tip - reference)
-              for n in (10, 20, 40)]
+    errors = [
+        np.linalg.norm(helical_rod(L / n).solve_tensions(tensions).tip - reference)
+        for n in (10, 20, 40)
+    ]
     assert 12 < errors[0] / errors[1] < 20
     assert 12 < errors[1] / errors[2] < 20
     assert errors[2] < 1e-6  # the paper's step (5 mm) is accurate to well under a micron

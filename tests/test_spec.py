@@ -28,8 +28,16 @@ def test_the_paper_robot_loads_with_its_documented_values(paper_spec):
 
 def test_routing_derivatives_match_finite_differences():
     tendon = robot_spec_from_dict(
-        spec_dict([{"angle": [0.3, 20.0, -40.0], "distance": [0.006, 0.01, 0.05],
-                    "displacement_limits": [0, 0.01], "max_tension": 5}]),
+        spec_dict(
+            [
+                {
+                    "angle": [0.3, 20.0, -40.0],
+                    "distance": [0.006, 0.01, 0.05],
+                    "displacement_limits": [0, 0.01],
+                    "max_tension": 5,
+                }
+            ]
+        ),
     ).tendons[0]
     s = np.linspace(0.01, 0.19, 7)
     h = 1e-5
@@ -52,19 +60,29 @@ def _broken(edit) -> dict:
     ("edit", "message"),
     [
         (lambda d: d["backbone"].pop("length"), "backbone: 'length' is a required property"),
-        (lambda d: d["backbone"].update(youngs_modulus="stiff"),
-         "backbone.youngs_modulus: 'stiff' is not of type 'number'"),
-        (lambda d: d["backbone"].update(length=0.0),
-         "backbone.length: 0.0 is less than or equal to the minimum of 0"),
+        (
+            lambda d: d["backbone"].update(youngs_modulus="stiff"),
+            "backbone.youngs_modulus: 'stiff' is not of type 'number'",
+        ),
+        (
+            lambda d: d["backbone"].update(length=0.0),
+            "backbone.length: 0.0 is less than or equal to the minimum of 0",
+        ),
         (lambda d: d["backbone"].update(length=-0.2), "backbone.length: -0.2"),
         (lambda d: d["backbone"].update(inner_radius=0.004), "backbone.inner_radius: 0.004"),
         (lambda d: d["backbone"].update(ds=0.5), "backbone.ds: 0.5 is longer"),
-        (lambda d: d["tendons"][0].update(max_tension="9"),
-         "tendons[0].max_tension: '9' is not of type 'number'"),
-        (lambda d: d["tendons"][0].update(displacement_limits=[0.04, -0.01]),
-         "tendons[0].displacement_limits: [0.04, -0.01] must be [min, max]"),
-        (lambda d: d["tendons"][0].update(displacement_limits=[0.01]),
-         "tendons[0].displacement_limits: [0.01] is too short"),
+        (
+            lambda d: d["tendons"][0].update(max_tension="9"),
+            "tendons[0].max_tension: '9' is not of type 'number'",
+        ),
+        (
+            lambda d: d["tendons"][0].update(displacement_limits=[0.04, -0.01]),
+            "tendons[0].displacement_limits: [0.04, -0.01] must be [min, max]",
+        ),
+        (
+            lambda d: d["tendons"][0].update(displacement_limits=[0.01]),
+            "tendons[0].displacement_limits: [0.01] is too short",
+        ),
         (lambda d: d["tendons"][0].update(distance=[0.02]), "tendons[0].distance: 0.02 m lies"),
         (lambda d: d["tendons"][0].update(distance=[0.005, -0.1]), "tendons[0].distance: negative"),
         (lambda d: d["disks"].update(count=2.5), "disks.count: 2.5 is not of type 'integer'"),
@@ -82,15 +100,15 @@ def test_a_bad_spec_gives_one_line_naming_the_field(edit, message):
 
 
 def test_file_errors_name_the_file(tmp_path):
-    with pytest.raises(TdcrError, match="missing.yaml: robot spec not found"):
+    with pytest.raises(TdcrError, match=r"missing\.yaml: robot spec not found"):
         load_robot_spec(tmp_path / "missing.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("backbone: {length: 0.2\n")
-    with pytest.raises(TdcrError, match=r"bad.yaml: not valid YAML \(line"):
+    with pytest.raises(TdcrError, match=r"bad\.yaml: not valid YAML \(line"):
         load_robot_spec(bad)
     empty = tmp_path / "empty.yaml"
     empty.write_text("")
-    with pytest.raises(TdcrError, match="empty.yaml: .*'backbone' is a required property"):
+    with pytest.raises(TdcrError, match=r"empty\.yaml: .*'backbone' is a required property"):
         load_robot_spec(empty)
 
 

@@ -22,7 +22,9 @@ def _number_list(text: str) -> list[float]:
     try:
         values = [float(part) for part in text.split(",") if part.strip()]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers")
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a comma-separated list of numbers"
+        ) from None
     if not values:
         raise argparse.ArgumentTypeError("expected at least one number")
     return values
@@ -74,16 +76,33 @@ def build_parser() -> argparse.ArgumentParser:
     )
     shape.add_argument("--robot", required=True, metavar="ROBOT.yaml", help="robot spec")
     inputs = shape.add_mutually_exclusive_group(required=True)
-    inputs.add_argument("--tensions", type=_number_list, metavar="T1,T2,...",
-                        help="tendon tensions, N")
-    inputs.add_argument("--displacements", type=_number_list, metavar="D1,D2,...",
-                        help="tendon displacements, m (positive = pulled)")
-    shape.add_argument("--gravity", type=_number_list, metavar="GX,GY,GZ",
-                       help="gravity in the base frame, m/s^2 (default: none)")
-    shape.add_argument("--tip-force", type=_number_list, metavar="FX,FY,FZ",
-                       help="external force at the tip, base frame, N")
-    shape.add_argument("--tip-moment", type=_number_list, metavar="MX,MY,MZ",
-                       help="external moment at the tip, base frame, N m")
+    inputs.add_argument(
+        "--tensions", type=_number_list, metavar="T1,T2,...", help="tendon tensions, N"
+    )
+    inputs.add_argument(
+        "--displacements",
+        type=_number_list,
+        metavar="D1,D2,...",
+        help="tendon displacements, m (positive = pulled)",
+    )
+    shape.add_argument(
+        "--gravity",
+        type=_number_list,
+        metavar="GX,GY,GZ",
+        help="gravity in the base frame, m/s^2 (default: none)",
+    )
+    shape.add_argument(
+        "--tip-force",
+        type=_number_list,
+        metavar="FX,FY,FZ",
+        help="external force at the tip, base frame, N",
+    )
+    shape.add_argument(
+        "--tip-moment",
+        type=_number_list,
+        metavar="MX,MY,MZ",
+        help="external moment at the tip, base frame, N m",
+    )
     shape.add_argument("--compact", action="store_true", help="print JSON on one line")
     shape.set_defaults(handler=_robot_shape)
     return parser

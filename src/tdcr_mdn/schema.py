@@ -47,7 +47,7 @@ def load_yaml(path: str | Path, what: str = "file") -> Any:
     except OSError as error:
         raise TdcrError(f"{path}: cannot read {what}: {error.strerror}") from None
     try:
-        return yaml.load(text, Loader=_Loader)  # noqa: S506 (a SafeLoader)
+        return yaml.load(text, Loader=_Loader)
     except yaml.YAMLError as error:
         mark = getattr(error, "problem_mark", None)
         where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""

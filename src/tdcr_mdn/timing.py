@@ -45,8 +45,12 @@ class CallTimes:
         return asdict(self)
 
 
-def time_calls(function: Callable[[Any], Any], inputs: Iterable[Any], warmup: int = 100,
-               keep: Callable[[Any], Any] | None = None) -> tuple[CallTimes, list[Any]]:
+def time_calls(
+    function: Callable[[Any], Any],
+    inputs: Iterable[Any],
+    warmup: int = 100,
+    keep: Callable[[Any], Any] | None = None,
+) -> tuple[CallTimes, list[Any]]:
     """Call ``function`` on each input, timing each call; the first ``warmup`` calls are not
     counted. Returns the statistics and ``keep(result)`` for every call (warm-up included;
     an empty list without ``keep``). The garbage collector is off while timing, as in timeit.
@@ -73,15 +77,15 @@ def time_calls(function: Callable[[Any], Any], inputs: Iterable[Any], warmup: in
     return CallTimes.from_seconds(np.array(seconds)), results
 
 
-def uniform_configurations(limits: np.ndarray, count: int, rng: np.random.Generator
-                           ) -> np.ndarray:
+def uniform_configurations(limits: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
     """(count, M) configurations drawn uniformly inside limits (M, 2)."""
     limits = np.asarray(limits, dtype=float)
     return rng.uniform(limits[:, 0], limits[:, 1], size=(count, limits.shape[0]))
 
 
-def configuration_path(limits: np.ndarray, count: int, max_step: float,
-                       rng: np.random.Generator) -> np.ndarray:
+def configuration_path(
+    limits: np.ndarray, count: int, max_step: float, rng: np.random.Generator
+) -> np.ndarray:
     """(count, M) configurations along straight lines between random waypoints inside limits,
     consecutive ones at most ``max_step`` apart in every coordinate (a smooth motion)."""
     points = [uniform_configurations(limits, 1, rng)[0]]
@@ -135,8 +139,9 @@ def machine_info() -> dict[str, Any]:
 COSSERAT_TARGETS_MS = {"tension": 0.066, "displacement_warm": 1.0, "displacement_cold": 3.0}
 
 
-def benchmark_cosserat(robot: str, samples: int = 10_000, warmup: int = 200,
-                       path_step: float = 0.0005, seed: int = 0) -> dict[str, Any]:
+def benchmark_cosserat(
+    robot: str, samples: int = 10_000, warmup: int = 200, path_step: float = 0.0005, seed: int = 0
+) -> dict[str, Any]:
     """Per-call times of the Cosserat rod model on one core, against the issue's targets.
 
     tension: random tensions in [0, max_tension]; displacement_cold: random displacements
@@ -168,8 +173,9 @@ def benchmark_cosserat(robot: str, samples: int = 10_000, warmup: int = 200,
 
     times = {}
     times["tension"], _ = time_calls(rod.solve_tensions, tensions, warmup)
-    times["displacement_cold"], cold_runs = time_calls(rod.solve_displacements, cold, warmup,
-                                                       keep=summary)
+    times["displacement_cold"], cold_runs = time_calls(
+        rod.solve_displacements, cold, warmup, keep=summary
+    )
     times["displacement_warm"], warm_runs = time_calls(warm, path, warmup, keep=summary)
     cold_runs, warm_runs = np.array(cold_runs, dtype=float), np.array(warm_runs, dtype=float)
     return {

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
 
 STATE = 18
@@ -33,7 +32,7 @@ STATE = 18
 
 @njit(cache=True, error_model="numpy", fastmath=True, inline="always")
 def _deriv(y, table, row, tau, kse, kbt, fe, dy):
-    """dy/ds at state y; table[row] is the (M, 9) routing at this s; fe the distributed force, N/m."""
+    """dy/ds at state y; table[row] is the (M, 9) routing at this s; fe: distributed force, N/m."""
     m_tendons = table.shape[1]
     r00, r01, r02 = y[3], y[4], y[5]
     r10, r11, r12 = y[6], y[7], y[8]
@@ -174,7 +173,6 @@ def _deriv(y, table, row, tau, kse, kbt, fe, dy):
     x2 = z2 * i2 - l32 * x3 - l42 * x4 - l52 * x5
     x1 = z1 * i1 - l21 * x2 - l31 * x3 - l41 * x4 - l51 * x5
     x0 = z0 * i0 - l10 * x1 - l20 * x2 - l30 * x3 - l40 * x4 - l50 * x5
-
 
     dy[0] = r00 * v0 + r01 * v1 + r02 * v2
     dy[1] = r10 * v0 + r11 * v1 + r12 * v2
@@ -368,7 +366,11 @@ def solve_shape(table, h, length, tau, kse, kbt, fe, f_tip, l_tip, loaded, nodes
         integrate(y0, table, h, tau, kse, kbt, fe, nodes, work)
         return 1
     # Initial guess: add the straight-rod base wrench of the external loads.
-    tot0, tot1, tot2 = fe[0] * length + f_tip[0], fe[1] * length + f_tip[1], fe[2] * length + f_tip[2]
+    tot0, tot1, tot2 = (
+        fe[0] * length + f_tip[0],
+        fe[1] * length + f_tip[1],
+        fe[2] * length + f_tip[2],
+    )
     # moment about the base of fe (lever L/2 along z) and the tip force (lever L), plus l_tip
     m0 = -(0.5 * length * fe[1] * length + length * f_tip[1]) + l_tip[0]
     m1 = 0.5 * length * fe[0] * length + length * f_tip[0] + l_tip[1]
@@ -396,7 +398,7 @@ def solve_shape(table, h, length, tau, kse, kbt, fe, f_tip, l_tip, loaded, nodes
     integrate(y0, table, h, tau, kse, kbt, fe, nodes, work)
     n_int += 1
     tip_residual(nodes[nodes.shape[0] - 1], rt_tip, tau, kse, kbt, f_tip, l_tip, wrench, res)
-    for it in range(60):
+    for _ in range(60):
         err = 0.0
         for j in range(6):
             e = abs(res[j]) / (force_scale if j < 3 else moment_scale)
@@ -408,8 +410,9 @@ def solve_shape(table, h, length, tau, kse, kbt, fe, f_tip, l_tip, loaded, nodes
             _set_initial(y0, x)
             integrate(y0, table, h, tau, kse, kbt, fe, nodes, work)
             n_int += 1
-            tip_residual(nodes[nodes.shape[0] - 1], rt_tip, tau, kse, kbt, f_tip, l_tip, wrench,
-                         trial_res)
+            tip_residual(
+                nodes[nodes.shape[0] - 1], rt_tip, tau, kse, kbt, f_tip, l_tip, wrench, trial_res
+            )
             for i in range(6):
                 jac[i, j] = (trial_res[i] - res[i]) / steps[j]
             x[j] -= steps[j]
@@ -426,8 +429,9 @@ def solve_shape(table, h, length, tau, kse, kbt, fe, f_tip, l_tip, loaded, nodes
             _set_initial(y0, vu)
             integrate(y0, table, h, tau, kse, kbt, fe, nodes, work)
             n_int += 1
-            tip_residual(nodes[nodes.shape[0] - 1], rt_tip, tau, kse, kbt, f_tip, l_tip, wrench,
-                         trial_res)
+            tip_residual(
+                nodes[nodes.shape[0] - 1], rt_tip, tau, kse, kbt, f_tip, l_tip, wrench, trial_res
+            )
             new_err = 0.0
             for j in range(6):
                 e = abs(trial_res[j]) / (force_scale if j < 3 else moment_scale)
@@ -446,8 +450,28 @@ def solve_shape(table, h, length, tau, kse, kbt, fe, f_tip, l_tip, loaded, nodes
 
 @njit(cache=True, error_model="numpy", fastmath=True)
 def solve_displacements(
-    table, h, length, tau, kse, kbt, fe, f_tip, l_tip, loaded, nodes, work, y0, aux,
-    avail, tau_max, compliance, have_compliance, scratch_nodes, tol, max_iter, stats,
+    table,
+    h,
+    length,
+    tau,
+    kse,
+    kbt,
+    fe,
+    f_tip,
+    l_tip,
+    loaded,
+    nodes,
+    work,
+    y0,
+    aux,
+    avail,
+    tau_max,
+    compliance,
+    have_compliance,
+    scratch_nodes,
+    tol,
+    max_iter,
+    stats,
 ):
     """Displacement -> tensions -> shape, as a box-constrained complementarity problem.
 
@@ -463,14 +487,14 @@ def solve_displacements(
     """
     m = tau.shape[0]
     n_last = nodes.shape[0] - 1
-    f = aux[96:96 + m]
-    f_new = aux[96 + m:96 + 2 * m]
-    tau_new = aux[96 + 2 * m:96 + 3 * m]
-    step = aux[96 + 3 * m:96 + 4 * m]
-    rhs = aux[96 + 4 * m:96 + 5 * m]
-    secant = aux[96 + 5 * m:96 + 6 * m]
-    free = aux[96 + 6 * m:96 + 7 * m]
-    sub = aux[96 + 7 * m:96 + 7 * m + m * m].reshape((m, m))
+    f = aux[96 : 96 + m]
+    f_new = aux[96 + m : 96 + 2 * m]
+    tau_new = aux[96 + 2 * m : 96 + 3 * m]
+    step = aux[96 + 3 * m : 96 + 4 * m]
+    rhs = aux[96 + 4 * m : 96 + 5 * m]
+    secant = aux[96 + 5 * m : 96 + 6 * m]
+    free = aux[96 + 6 * m : 96 + 7 * m]
+    sub = aux[96 + 7 * m : 96 + 7 * m + m * m].reshape((m, m))
     n_int = 0
 
     for i in range(m):
@@ -485,8 +509,8 @@ def solve_displacements(
 
     refresh = not have_compliance
     err = 1e300
-    it = 0
-    for it in range(max_iter):
+    newton_steps = 0
+    for _ in range(max_iter):
         if refresh:
             for j in range(m):
                 dt = 1e-4 * (1.0 + tau[j])
@@ -494,8 +518,22 @@ def solve_displacements(
                     dt = -dt
                 tau_new[:] = tau
                 tau_new[j] += dt
-                k = solve_shape(table, h, length, tau_new, kse, kbt, fe, f_tip, l_tip, loaded,
-                                scratch_nodes, work, y0, aux)
+                k = solve_shape(
+                    table,
+                    h,
+                    length,
+                    tau_new,
+                    kse,
+                    kbt,
+                    fe,
+                    f_tip,
+                    l_tip,
+                    loaded,
+                    scratch_nodes,
+                    work,
+                    y0,
+                    aux,
+                )
                 if k < 0:
                     stats[2] = 0.0
                     return
@@ -547,8 +585,9 @@ def solve_displacements(
                 step[i] = 0.0
         for i in range(m):
             tau_new[i] = min(max(tau[i] + step[i], 0.0), tau_max[i])
-        k = solve_shape(table, h, length, tau_new, kse, kbt, fe, f_tip, l_tip, loaded, nodes,
-                        work, y0, aux)
+        k = solve_shape(
+            table, h, length, tau_new, kse, kbt, fe, f_tip, l_tip, loaded, nodes, work, y0, aux
+        )
         if k < 0:
             stats[2] = 0.0
             return
@@ -583,7 +622,8 @@ def solve_displacements(
         for i in range(m):
             tau[i] = tau_new[i]
             f[i] = f_new[i]
-    stats[0] = it
+        newton_steps += 1
+    stats[0] = newton_steps
     stats[1] = n_int
     stats[2] = 1.0 if err < tol else 0.0
     stats[3] = err

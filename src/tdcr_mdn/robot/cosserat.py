@@ -118,16 +118,29 @@ class CosseratRod:
         self._zero_m = np.zeros(m)
         # Path lengths of the straight, unloaded robot (the zero of every displacement),
         # computed by the same integrator so that zero tension gives exactly zero displacement.
-        self.straight_lengths = self._integrate(np.zeros(m))[-1, _kernels.STATE:].copy()
+        self.straight_lengths = self._integrate(np.zeros(m))[-1, _kernels.STATE :].copy()
 
     # -- internals -----------------------------------------------------------------------------
 
     def _integrate(self, tau, loads=None, nodes=None):
         nodes = self._nodes if nodes is None else nodes
         fe, f_tip, l_tip = loads if loads is not None else (self._zero3,) * 3
-        n = _kernels.solve_shape(self._table, self.step, self.length, tau, self.kse, self.kbt,
-                                 fe, f_tip, l_tip, loads is not None, nodes, self._work, self._y0,
-                                 self._aux)
+        n = _kernels.solve_shape(
+            self._table,
+            self.step,
+            self.length,
+            tau,
+            self.kse,
+            self.kbt,
+            fe,
+            f_tip,
+            l_tip,
+            loads is not None,
+            nodes,
+            self._work,
+            self._y0,
+            self._aux,
+        )
         if n < 0:
             raise TdcrError(f"tensions {tau.tolist()} N: the Cosserat solve did not converge")
         return nodes
@@ -145,7 +158,7 @@ class CosseratRod:
 
     def _shape(self, tau, nodes, compliance=None, iterations=0) -> RobotShape:
         nodes = nodes.copy()  # one copy; the fields are views of it
-        lengths = nodes[-1, _kernels.STATE:]
+        lengths = nodes[-1, _kernels.STATE :]
         return RobotShape(
             s=self.s,
             positions=nodes[:, 0:3],
@@ -158,8 +171,9 @@ class CosseratRod:
             iterations=iterations,
         )
 
-    def _check_input(self, values, name: str, lower: np.ndarray, upper: np.ndarray, unit: str,
-                     limit_field: str) -> np.ndarray:
+    def _check_input(
+        self, values, name: str, lower: np.ndarray, upper: np.ndarray, unit: str, limit_field: str
+    ) -> np.ndarray:
         """A copy of values as an (M,) float array within [lower, upper], or TdcrError."""
         arr = np.array(values, dtype=float)
         if arr.ndim != 1:
@@ -195,8 +209,9 @@ class CosseratRod:
         the backbone and the disks (smeared along it); tip_force (N) and tip_moment (N m) act at
         the tip, in the base frame.
         """
-        tau = self._check_input(tensions, "tensions", self._zero_m, self._tau_max, "N",
-                                "max_tension")
+        tau = self._check_input(
+            tensions, "tensions", self._zero_m, self._tau_max, "N", "max_tension"
+        )
         nodes = self._integrate(tau, self._loads(gravity, tip_force, tip_moment))
         return self._shape(tau, nodes)
 
@@ -216,8 +231,14 @@ class CosseratRod:
         warm_start: a previous solution (e.g. the last state along a path); its tensions and
         compliance start the solve. tolerance: on each tendon's length, m.
         """
-        q = self._check_input(displacements, "displacements", self._limits[:, 0],
-                              self._limits[:, 1], "m", "displacement_limits")
+        q = self._check_input(
+            displacements,
+            "displacements",
+            self._limits[:, 0],
+            self._limits[:, 1],
+            "m",
+            "displacement_limits",
+        )
         loads = self._loads(gravity, tip_force, tip_moment)
         fe, f_tip, l_tip = loads if loads is not None else (self._zero3,) * 3
         m = q.size
@@ -230,9 +251,27 @@ class CosseratRod:
             compliance = np.zeros((m, m))
             have = False
         _kernels.solve_displacements(
-            self._table, self.step, self.length, tau, self.kse, self.kbt, fe, f_tip, l_tip,
-            loads is not None, self._nodes, self._work, self._y0, self._aux, self.straight_lengths - q,
-            self._tau_max, compliance, have, self._scratch_nodes, tolerance, max_iterations,
+            self._table,
+            self.step,
+            self.length,
+            tau,
+            self.kse,
+            self.kbt,
+            fe,
+            f_tip,
+            l_tip,
+            loads is not None,
+            self._nodes,
+            self._work,
+            self._y0,
+            self._aux,
+            self.straight_lengths - q,
+            self._tau_max,
+            compliance,
+            have,
+            self._scratch_nodes,
+            tolerance,
+            max_iterations,
             self._stats,
         )
         if self._stats[2] != 1.0:

@@ -1,0 +1,24 @@
+# tdcr-mdn: the paper's reproduction as a Snakemake DAG.
+#
+#   snakemake --cores all                                  # paper scale (config/config.yaml)
+#   snakemake --cores all --configfile config/small.yaml   # small, seconds
+#   snakemake --cores all benchmarks                       # speed benchmarks (not in `all`)
+#
+# One rule file per stage under workflow/rules/; common.smk validates the config first.
+
+import os
+
+
+# the repository's default config, wherever the working directory is (--directory)
+configfile: os.path.join(workflow.basedir, "config", "config.yaml")
+
+
+include: "workflow/rules/common.smk"
+include: "workflow/rules/robot.smk"
+include: "workflow/rules/benchmarks.smk"
+
+
+rule all:
+    default_target: True
+    input:
+        rules.robot_model.output,

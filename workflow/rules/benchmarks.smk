@@ -1,0 +1,29 @@
+# Speed benchmarks (run by hand with benchmarks/*.py, or here): `snakemake --cores all benchmarks`.
+
+
+rule benchmarks:
+    input:
+        "results/benchmarks/cosserat.json",
+
+
+rule benchmark_cosserat:
+    """Cosserat rod solves per call on one core, against the issue's targets."""
+    input:
+        robot=ROBOT_SPEC,
+    output:
+        report="results/benchmarks/cosserat.json",
+        table="results/benchmarks/cosserat.txt",
+    params:
+        **config["benchmarks"]["cosserat"],
+        seed=config["seed"],
+    log:
+        "results/logs/benchmark_cosserat.log",
+    # every core reserved, so that no other job shares the machine while it measures
+    threads: workflow.cores
+    resources:
+        mem_mb=1000,
+        runtime=10,
+    conda:
+        ENV
+    script:
+        "../../scripts/benchmark_cosserat.py"

@@ -1,0 +1,26 @@
+# The robot model (Cosserat rod statics): an overview of what the physics model does.
+
+
+rule robot_model:
+    """Shapes with each tendon pulled, tension against displacement, tip workspace."""
+    input:
+        robot=ROBOT_SPEC,
+    output:
+        summary="results/robot/robot_model.json",
+        figure="results/robot/robot_model.png",
+    params:
+        pull_fractions=config["robot_model"]["pull_fractions"],
+        workspace_samples=config["robot_model"]["workspace_samples"],
+        seed=config["seed"],
+    log:
+        "results/logs/robot_model.log",
+    benchmark:
+        "results/benchmarks/rules/robot_model.tsv"
+    threads: 1
+    resources:
+        mem_mb=1000,
+        runtime=10,
+    conda:
+        ENV
+    script:
+        "../../scripts/robot_model.py"
