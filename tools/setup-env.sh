@@ -27,8 +27,10 @@ fi
 echo "setup: installing the pinned environment into .venv (first time: several minutes)" >&2
 [ -x .venv/bin/python ] || "$python" -m venv .venv
 # torch==2.13.0 resolves to the CPU wheel kept on this machine's disk (see README)
+# (the filter drops pip's notes about this machine's empty local index folders)
 .venv/bin/python -m pip install --quiet --disable-pip-version-check \
-  -c requirements.lock -e ".[dev]"
+  -c requirements.lock -e ".[dev]" \
+  2> >(grep -v "is ignored: it is neither a file nor a directory" >&2)
 # open3d and pyrealsense2 need libusb-1.0 at import: tdcr_mdn.native loads the copy that the
 # libusb-package wheel ships. Checking both imports here catches a broken install early.
 .venv/bin/python -c "

@@ -191,15 +191,14 @@ def _deriv(y, table, row, tau, kse, kbt, fe, dy):
 
 
 @njit(cache=True, error_model="numpy", fastmath=True)
-def integrate(y0, table, h, tau, kse, kbt, fe, nodes, work):
-    """Fixed-step RK4 from s = 0 to the tip; node states go to nodes (N + 1, 18 + M).
+def integrate(table, h, tau, kse, kbt, fe, nodes, work):
+    """Fixed-step RK4 from the base state work[6] to the tip; nodes (N + 1, 18 + M) <- states.
 
-    work is scratch of shape (6, 18 + M).
-    Returns nothing; the tip state is nodes[-1].
+    work is scratch of shape (7, 18 + M); the tip state is nodes[-1].
     """
     n_steps = nodes.shape[0] - 1
-    size = y0.shape[0]
-    k1, k2, k3, k4, yt, y = work[0], work[1], work[2], work[3], work[4], work[5]
+    size = work.shape[1]
+    k1, k2, k3, k4, yt, y, y0 = work[0], work[1], work[2], work[3], work[4], work[5], work[6]
     for j in range(size):
         y[j] = y0[j]
         nodes[0, j] = y0[j]
@@ -307,6 +306,7 @@ def first_outside(values, lower, upper):
 
 @njit(cache=True, error_model="numpy", fastmath=True)
 def _set_initial(y0, vu):
+    """Base state: origin, identity orientation, strains vu = (v, u), zero tendon lengths."""
     for j in range(STATE):
         y0[j] = 0.0
     y0[3], y0[7], y0[11] = 1.0, 1.0, 1.0
@@ -349,70 +349,75 @@ def _lu_solve(a, b, n):
     return True
 
 
+# Packed arguments of the solvers:
+#   consts = [h, length, GA, GA, EA, EI, EI, GJ]       (step m, length m, N, N m^2)
+#   loads  = [f_e (3), f_tip (3), l_tip (3), loaded]    (N/m, N, N m, 0 or 1; base frame)
+#   work   = (7, 18 + M) scratch, aux = (>= 96 + 7 M + M^2) scratch
+
+
 @njit(cache=True, error_model="numpy", fastmath=True)
-def solve_shape(table, h, length, tau, kse, kbt, fe, f_tip, l_tip, loaded, nodes, work, y0, aux):
+def _tip_error(x, table, consts, loads, tau, nodes, work, aux, res):
+    """Integrate from base strains x and return the scaled tip residual (< 1: converged)."""
+    _set_initial(work[6], x)
+    integrate(table, consts[0], tau, consts[2:5], consts[5:8], loads[0:3], nodes, work)
+    tip_residual(
+        nodes[nodes.shape[0] - 1],
+        table[table.shape[0] - 1],
+        tau,
+        consts[2:5],
+        consts[5:8],
+        loads[3:6],
+        loads[6:9],
+        aux[6:12],
+        res,
+    )
+    # tolerances: a force of ~1e-12 EA (N) and that force times the length (N m)
+    force_scale = consts[4] * 1e-12 + 1e-10
+    err = 0.0
+    for j in range(6):
+        err = max(err, abs(res[j]) / (force_scale if j < 3 else force_scale * consts[1]))
+    return err
+
+
+@njit(cache=True, error_model="numpy", fastmath=True)
+def solve_shape(table, consts, loads, tau, nodes, work, aux):
     """Tension -> shape. Returns the number of integrations, or -1 if the solve failed.
 
     Unloaded: fixed-point base state, then one integration. Loaded (gravity, tip wrench):
-    shooting on v(0), u(0) by Newton's method with a finite-difference Jacobian, started from
-    the unloaded base state corrected by the static load totals. aux is scratch (>= 96).
+    shooting on v(0), u(0) by damped Newton with a finite-difference Jacobian, started from the
+    unloaded base state corrected by the load totals on the straight rod.
     """
+    length, kse, kbt = consts[1], consts[2:5], consts[5:8]
+    fe, f_tip, l_tip = loads[0:3], loads[3:6], loads[6:9]
     vu = aux[0:6]
-    wrench = aux[6:12]
-    if base_state_unloaded(table[0], tau, kse, kbt, length, vu, wrench) < 0 and not loaded:
-        return -1
-    if not loaded:
-        _set_initial(y0, vu)
-        integrate(y0, table, h, tau, kse, kbt, fe, nodes, work)
+    converged = base_state_unloaded(table[0], tau, kse, kbt, length, vu, aux[6:12]) >= 0
+    if loads[9] == 0.0:
+        if not converged:
+            return -1
+        _set_initial(work[6], vu)
+        integrate(table, consts[0], tau, kse, kbt, fe, nodes, work)
         return 1
-    # Initial guess: add the straight-rod base wrench of the external loads.
-    tot0, tot1, tot2 = (
-        fe[0] * length + f_tip[0],
-        fe[1] * length + f_tip[1],
-        fe[2] * length + f_tip[2],
-    )
-    # moment about the base of fe (lever L/2 along z) and the tip force (lever L), plus l_tip
-    m0 = -(0.5 * length * fe[1] * length + length * f_tip[1]) + l_tip[0]
-    m1 = 0.5 * length * fe[0] * length + length * f_tip[0] + l_tip[1]
-    m2 = l_tip[2]
-    vu[0] += tot0 / kse[0]
-    vu[1] += tot1 / kse[1]
-    vu[2] += tot2 / kse[2]
-    vu[3] += m0 / kbt[0]
-    vu[4] += m1 / kbt[1]
-    vu[5] += m2 / kbt[2]
-    res = aux[12:18]
-    trial_res = aux[18:24]
-    x = aux[24:30]
-    dx = aux[30:36]
+    # base force: the loads' totals; base moment: fe at lever L/2 and f_tip at L (along z)
+    for j in range(3):
+        vu[j] += (fe[j] * length + f_tip[j]) / kse[j]
+    vu[3] += (-(0.5 * length * fe[1] * length + length * f_tip[1]) + l_tip[0]) / kbt[0]
+    vu[4] += (0.5 * length * fe[0] * length + length * f_tip[0] + l_tip[1]) / kbt[1]
+    vu[5] += l_tip[2] / kbt[2]
+    res, trial_res = aux[12:18], aux[18:24]
+    x, dx, steps = aux[24:30], aux[30:36], aux[72:78]
     jac = aux[36:72].reshape((6, 6))
-    steps = aux[72:78]
     for j in range(6):
         x[j] = vu[j]
-        steps[j] = 1e-7 if j < 3 else 1e-6 / length * 0.2
-    force_scale = kse[2] * 1e-12 + 1e-10
-    moment_scale = force_scale * length
-    rt_tip = table[table.shape[0] - 1]
-    n_int = 0
-    _set_initial(y0, x)
-    integrate(y0, table, h, tau, kse, kbt, fe, nodes, work)
-    n_int += 1
-    tip_residual(nodes[nodes.shape[0] - 1], rt_tip, tau, kse, kbt, f_tip, l_tip, wrench, res)
+        steps[j] = 1e-7 if j < 3 else 2e-7 / length
+    n_int = 1
+    err = _tip_error(x, table, consts, loads, tau, nodes, work, aux, res)
     for _ in range(60):
-        err = 0.0
-        for j in range(6):
-            e = abs(res[j]) / (force_scale if j < 3 else moment_scale)
-            err = max(err, e)
         if err < 1.0:
             return n_int
         for j in range(6):
             x[j] += steps[j]
-            _set_initial(y0, x)
-            integrate(y0, table, h, tau, kse, kbt, fe, nodes, work)
+            _tip_error(x, table, consts, loads, tau, nodes, work, aux, trial_res)
             n_int += 1
-            tip_residual(
-                nodes[nodes.shape[0] - 1], rt_tip, tau, kse, kbt, f_tip, l_tip, wrench, trial_res
-            )
             for i in range(6):
                 jac[i, j] = (trial_res[i] - res[i]) / steps[j]
             x[j] -= steps[j]
@@ -422,26 +427,17 @@ def solve_shape(table, h, length, tau, kse, kbt, fe, f_tip, l_tip, loaded, nodes
             return -1
         # damped Newton: halve the step until the scaled residual decreases
         alpha = 1.0
-        accepted = False
         for _ in range(30):
             for j in range(6):
                 vu[j] = x[j] + alpha * dx[j]
-            _set_initial(y0, vu)
-            integrate(y0, table, h, tau, kse, kbt, fe, nodes, work)
+            new_err = _tip_error(vu, table, consts, loads, tau, nodes, work, aux, trial_res)
             n_int += 1
-            tip_residual(
-                nodes[nodes.shape[0] - 1], rt_tip, tau, kse, kbt, f_tip, l_tip, wrench, trial_res
-            )
-            new_err = 0.0
-            for j in range(6):
-                e = abs(trial_res[j]) / (force_scale if j < 3 else moment_scale)
-                new_err = max(new_err, e)
             if new_err < err:
-                accepted = True
                 break
             alpha *= 0.5
-        if not accepted:
+        else:
             return -1
+        err = new_err
         for j in range(6):
             x[j] = vu[j]
             res[j] = trial_res[j]
@@ -449,20 +445,37 @@ def solve_shape(table, h, length, tau, kse, kbt, fe, f_tip, l_tip, loaded, nodes
 
 
 @njit(cache=True, error_model="numpy", fastmath=True)
+def _length_residual(avail, nodes, out):
+    """out_i = available length - path length of tendon i at the tip state, m."""
+    last = nodes.shape[0] - 1
+    for i in range(out.shape[0]):
+        out[i] = avail[i] - nodes[last, STATE + i]
+
+
+@njit(cache=True, error_model="numpy", fastmath=True)
+def _complementarity_error(tau, f, tau_max, free):
+    """Largest violation (m) of the conditions below; free_i <- 1 where tau_i may move."""
+    err = 0.0
+    for i in range(tau.shape[0]):
+        if tau[i] <= 0.0:
+            e, is_free = max(-f[i], 0.0), f[i] < 0.0
+        elif tau[i] >= tau_max[i]:
+            e, is_free = max(f[i], 0.0), f[i] > 0.0
+        else:
+            e, is_free = abs(f[i]), True
+        err = max(err, e)
+        free[i] = 1.0 if is_free else 0.0
+    return err
+
+
+@njit(cache=True, error_model="numpy", fastmath=True)
 def solve_displacements(
     table,
-    h,
-    length,
+    consts,
+    loads,
     tau,
-    kse,
-    kbt,
-    fe,
-    f_tip,
-    l_tip,
-    loaded,
     nodes,
     work,
-    y0,
     aux,
     avail,
     tau_max,
@@ -483,118 +496,75 @@ def solve_displacements(
     compliance (M x M, m/N) is dF/dtau; it is positive definite (Maxwell reciprocity).
     Active-set Newton with Broyden updates; the compliance is refreshed by finite differences
     when progress stalls. tau and compliance are read as the warm start and written back.
-    stats <- (iterations, integrations, converged, max residual in m).
+    stats <- (Newton steps, integrations, converged, max residual in m).
     """
     m = tau.shape[0]
-    n_last = nodes.shape[0] - 1
-    f = aux[96 : 96 + m]
-    f_new = aux[96 + m : 96 + 2 * m]
-    tau_new = aux[96 + 2 * m : 96 + 3 * m]
-    step = aux[96 + 3 * m : 96 + 4 * m]
-    rhs = aux[96 + 4 * m : 96 + 5 * m]
-    secant = aux[96 + 5 * m : 96 + 6 * m]
-    free = aux[96 + 6 * m : 96 + 7 * m]
-    sub = aux[96 + 7 * m : 96 + 7 * m + m * m].reshape((m, m))
-    n_int = 0
-
+    base = 96
+    f, f_new, tau_new = (
+        aux[base : base + m],
+        aux[base + m : base + 2 * m],
+        aux[base + 2 * m : base + 3 * m],
+    )
+    step, rhs = aux[base + 3 * m : base + 4 * m], aux[base + 4 * m : base + 5 * m]
+    secant, free = aux[base + 5 * m : base + 6 * m], aux[base + 6 * m : base + 7 * m]
+    sub = aux[base + 7 * m : base + 7 * m + m * m].reshape((m, m))
+    stats[2] = 0.0
     for i in range(m):
         tau[i] = min(max(tau[i], 0.0), tau_max[i])
-    k = solve_shape(table, h, length, tau, kse, kbt, fe, f_tip, l_tip, loaded, nodes, work, y0, aux)
-    if k < 0:
-        stats[2] = 0.0
+    n_int = solve_shape(table, consts, loads, tau, nodes, work, aux)
+    if n_int < 0:
         return
-    n_int += k
-    for i in range(m):
-        f[i] = avail[i] - nodes[n_last, STATE + i]
+    _length_residual(avail, nodes, f)
 
     refresh = not have_compliance
     err = 1e300
     newton_steps = 0
     for _ in range(max_iter):
-        if refresh:
+        if refresh:  # compliance by forward differences, solved into scratch_nodes
             for j in range(m):
                 dt = 1e-4 * (1.0 + tau[j])
                 if tau[j] + dt > tau_max[j]:
                     dt = -dt
                 tau_new[:] = tau
                 tau_new[j] += dt
-                k = solve_shape(
-                    table,
-                    h,
-                    length,
-                    tau_new,
-                    kse,
-                    kbt,
-                    fe,
-                    f_tip,
-                    l_tip,
-                    loaded,
-                    scratch_nodes,
-                    work,
-                    y0,
-                    aux,
-                )
+                k = solve_shape(table, consts, loads, tau_new, scratch_nodes, work, aux)
                 if k < 0:
-                    stats[2] = 0.0
                     return
                 n_int += k
+                _length_residual(avail, scratch_nodes, f_new)
                 for i in range(m):
-                    compliance[i, j] = (avail[i] - scratch_nodes[n_last, STATE + i] - f[i]) / dt
+                    compliance[i, j] = (f_new[i] - f[i]) / dt
             refresh = False
-        # natural residual (m) and the active set
-        err = 0.0
-        n_free = 0
-        for i in range(m):
-            if tau[i] <= 0.0:
-                e = max(-f[i], 0.0)
-                is_free = f[i] < 0.0
-            elif tau[i] >= tau_max[i]:
-                e = max(f[i], 0.0)
-                is_free = f[i] > 0.0
-            else:
-                e = abs(f[i])
-                is_free = True
-            err = max(err, e)
-            free[i] = 1.0 if is_free else 0.0
-            if is_free:
-                n_free += 1
+        err = _complementarity_error(tau, f, tau_max, free)
         if err < tol:
             break
         # Newton step on the free tendons: C_FF step_F = -F_F
-        row = 0
+        n_free = 0
         for i in range(m):
             if free[i] == 0.0:
                 continue
             col = 0
             for j in range(m):
-                if free[j] == 0.0:
-                    continue
-                sub[row, col] = compliance[i, j]
-                col += 1
-            rhs[row] = -f[i]
-            row += 1
+                if free[j] != 0.0:
+                    sub[n_free, col] = compliance[i, j]
+                    col += 1
+            rhs[n_free] = -f[i]
+            n_free += 1
         if not _lu_solve(sub, rhs, n_free):
             refresh = True
             continue
         row = 0
         for i in range(m):
+            step[i] = 0.0
             if free[i] != 0.0:
                 step[i] = rhs[row]
                 row += 1
-            else:
-                step[i] = 0.0
-        for i in range(m):
             tau_new[i] = min(max(tau[i] + step[i], 0.0), tau_max[i])
-        k = solve_shape(
-            table, h, length, tau_new, kse, kbt, fe, f_tip, l_tip, loaded, nodes, work, y0, aux
-        )
+        k = solve_shape(table, consts, loads, tau_new, nodes, work, aux)
         if k < 0:
-            stats[2] = 0.0
             return
         n_int += k
-        new_err = 0.0
-        for i in range(m):
-            f_new[i] = avail[i] - nodes[n_last, STATE + i]
+        _length_residual(avail, nodes, f_new)
         # Broyden's update of the compliance along the step actually taken
         ss = 0.0
         for i in range(m):
@@ -609,16 +579,8 @@ def solve_displacements(
             for i in range(m):
                 for j in range(m):
                     compliance[i, j] += secant[i] * step[j]
-        for i in range(m):
-            if tau_new[i] <= 0.0:
-                e = max(-f_new[i], 0.0)
-            elif tau_new[i] >= tau_max[i]:
-                e = max(f_new[i], 0.0)
-            else:
-                e = abs(f_new[i])
-            new_err = max(new_err, e)
-        if new_err > 0.5 * err:
-            refresh = True
+        if _complementarity_error(tau_new, f_new, tau_max, free) > 0.5 * err:
+            refresh = True  # poor progress: the secant model is off
         for i in range(m):
             tau[i] = tau_new[i]
             f[i] = f_new[i]

@@ -108,13 +108,13 @@ class CosseratRod:
         size = _kernels.STATE + m
         self._nodes = np.zeros((self.n_steps + 1, size))
         self._scratch_nodes = np.zeros_like(self._nodes)
-        self._work = np.zeros((6, size))
-        self._y0 = np.zeros(size)
-        self._aux = np.zeros(96 + 7 * m + m * m + 8)
+        self._work = np.zeros((7, size))
+        self._aux = np.zeros(96 + 7 * m + m * m)
+        self._consts = np.concatenate([[self.step, self.length], self.kse, self.kbt])
+        self._no_load = np.zeros(10)
         self._stats = np.zeros(4)
         self._tau_max = spec.max_tensions
         self._limits = spec.displacement_limits
-        self._zero3 = np.zeros(3)
         self._zero_m = np.zeros(m)
         # Path lengths of the straight, unloaded robot (the zero of every displacement),
         # computed by the same integrator so that zero tension gives exactly zero displacement.
@@ -122,39 +122,30 @@ class CosseratRod:
 
     # -- internals -----------------------------------------------------------------------------
 
-    def _integrate(self, tau, loads=None, nodes=None):
-        nodes = self._nodes if nodes is None else nodes
-        fe, f_tip, l_tip = loads if loads is not None else (self._zero3,) * 3
-        n = _kernels.solve_shape(
-            self._table,
-            self.step,
-            self.length,
-            tau,
-            self.kse,
-            self.kbt,
-            fe,
-            f_tip,
-            l_tip,
-            loads is not None,
-            nodes,
-            self._work,
-            self._y0,
-            self._aux,
-        )
-        if n < 0:
+    def _integrate(self, tau, loads=None):
+        loads = self._no_load if loads is None else loads
+        if (
+            _kernels.solve_shape(
+                self._table, self._consts, loads, tau, self._nodes, self._work, self._aux
+            )
+            < 0
+        ):
             raise TdcrError(f"tensions {tau.tolist()} N: the Cosserat solve did not converge")
-        return nodes
+        return self._nodes
 
-    def _loads(self, gravity, tip_force, tip_moment):
-        """(distributed force N/m, tip force N, tip moment N m), or None when there is no load."""
+    def _loads(self, gravity, tip_force, tip_moment) -> np.ndarray | None:
+        """Packed loads for the kernels (see ``_kernels``), or None when there is none."""
         if gravity is None and tip_force is None and tip_moment is None:
             return None
-        loads = (
-            self.spec.linear_mass * _vector3(gravity, "gravity"),
-            _vector3(tip_force, "tip_force"),
-            _vector3(tip_moment, "tip_moment"),
+        loads = np.concatenate(
+            [
+                self.spec.linear_mass * _vector3(gravity, "gravity"),
+                _vector3(tip_force, "tip_force"),
+                _vector3(tip_moment, "tip_moment"),
+                [1.0],
+            ]
         )
-        return loads if any(np.any(x) for x in loads) else None
+        return loads if np.any(loads[:9]) else None
 
     def _shape(self, tau, nodes, compliance=None, iterations=0) -> RobotShape:
         nodes = nodes.copy()  # one copy; the fields are views of it
@@ -240,40 +231,19 @@ class CosseratRod:
             "displacement_limits",
         )
         loads = self._loads(gravity, tip_force, tip_moment)
-        fe, f_tip, l_tip = loads if loads is not None else (self._zero3,) * 3
         m = q.size
         if warm_start is not None and warm_start.compliance is not None:
             tau = warm_start.tensions.astype(float).copy()
             compliance = warm_start.compliance.copy()
-            have = True
         else:
             tau = np.zeros(m)
             compliance = np.zeros((m, m))
-            have = False
         _kernels.solve_displacements(
-            self._table,
-            self.step,
-            self.length,
-            tau,
-            self.kse,
-            self.kbt,
-            fe,
-            f_tip,
-            l_tip,
-            loads is not None,
-            self._nodes,
-            self._work,
-            self._y0,
-            self._aux,
-            self.straight_lengths - q,
-            self._tau_max,
-            compliance,
-            have,
-            self._scratch_nodes,
-            tolerance,
-            max_iterations,
-            self._stats,
-        )
+            self._table, self._consts, self._no_load if loads is None else loads, tau,
+            self._nodes, self._work, self._aux, self.straight_lengths - q, self._tau_max,
+            compliance, warm_start is not None and warm_start.compliance is not None,
+            self._scratch_nodes, tolerance, max_iterations, self._stats,
+        )  # fmt: skip
         if self._stats[2] != 1.0:
             raise TdcrError(
                 f"displacements {q.tolist()} m: the tension solve did not converge "
