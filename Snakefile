@@ -2,6 +2,7 @@
 #
 #   snakemake --cores all                                  # paper scale (config/config.yaml)
 #   snakemake --cores all --configfile config/small.yaml   # small, seconds
+#   snakemake --cores all raw                              # up to the raw recordings
 #   snakemake --cores all benchmarks                       # speed benchmarks (not in `all`)
 #
 # One rule file per stage under workflow/rules/; common.smk validates the config first.
@@ -15,6 +16,8 @@ configfile: os.path.join(workflow.basedir, "config", "config.yaml")
 
 include: "workflow/rules/common.smk"
 include: "workflow/rules/robot.smk"
+include: "workflow/rules/simulate.smk"
+include: "workflow/rules/raw.smk"
 include: "workflow/rules/benchmarks.smk"
 
 
@@ -22,3 +25,4 @@ rule all:
     default_target: True
     input:
         rules.robot_model.output,
+        rules.raw.input,

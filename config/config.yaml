@@ -7,5 +7,31 @@ robot_model:
   pull_fractions: [0.25, 0.5, 1.0]
   workspace_samples: 2000
 
+# Where the raw recordings come from: "simulate" (the virtual rig below), or the path of a raw
+# directory recorded on a real rig (docs/raw-data.md), which skips the simulation.
+raw:
+  source: simulate
+
+# The virtual rig: the paper's protocol (Sec. 3) on the stochastic robot, two D405 cameras.
+simulation:
+  grid: {levels: 8, max_total_pull: 0.075}     # 2,563 configurations
+  starts_per_configuration: 5
+  shards: 8
+  frames_per_capture: 1
+  capture_period: 0.5
+  robot_effects:
+    play_max: [0.0004, 0.0004, 0.0004, 0.0006]
+    operators: 8
+    capstan_loss: [0.005, 0.005, 0.005, 0.0075]
+    slip_std: 0.00004
+    pretension_std: 0.00005
+    gravity: [0.0, 0.0, -9.80665]
+  scene: {table_z: -0.04, table_size: 0.6, mount_radius: 0.02}
+  camera_model: {width: 424, height: 240, hfov_deg: 87.0, fps: 30, depth_units: 0.0001}
+  cameras:
+    - {name: cam_a, serial: "130322270001", position: [0.35, 0.0, 0.1], look_at: [0.0, 0.0, 0.1]}
+    - {name: cam_b, serial: "130322270002", position: [-0.35, 0.0, 0.1], look_at: [0.0, 0.0, 0.1]}
+  hysteresis_figure: {amplitude_fraction: 0.5, arrival_starts: 40}
+
 benchmarks:
   cosserat: {samples: 10000, warmup: 200, path_step: 0.0005}

@@ -7,5 +7,16 @@ robot_model:
   pull_fractions: [0.5, 1.0]
   workspace_samples: 100
 
+raw:
+  source: simulate
+
+simulation:
+  grid: {levels: 3, max_total_pull: 0.05}      # 19 configurations
+  starts_per_configuration: 2
+  shards: 2
+  frames_per_capture: 2
+  capture_period: 0.5
+  hysteresis_figure: {amplitude_fraction: 0.5, arrival_starts: 6}
+
 benchmarks:
   cosserat: {samples: 300, warmup: 20, path_step: 0.0005}

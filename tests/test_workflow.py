@@ -3,12 +3,18 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
 import pytest
+import yaml
 from conftest import REPO
+
+from tdcr_mdn.capture.bag import read_depth_frames
 
 SNAKEMAKE = [str(Path(sys.executable).with_name("snakemake")), "-s", str(REPO / "Snakefile")]
 SMALL = str(REPO / "config" / "small.yaml")
@@ -46,11 +52,75 @@ def test_small_config_end_to_end(tmp_path):
     report = json.loads((results / "benchmarks" / "cosserat.json").read_text())
     assert report["per_call"]["tension"]["count"] == 300
     assert set(report["meets_targets"]) == {"tension", "displacement_warm", "displacement_cold"}
-    for log in ("robot_model.log", "benchmark_cosserat.log"):
+    for log in ("robot_model.log", "benchmark_cosserat.log", "simulate_shard/shard0.log"):
         assert (results / "logs" / log).stat().st_size > 0
+    # the raw directory: 19 configurations x 2 starts, 2 cameras x 2 shards, all checked
+    raw = json.loads((results / "raw_summary.json").read_text())
+    assert (raw["captures"], raw["configurations"], raw["shards"]) == (38, 19, [0, 1])
+    assert raw["cameras"] == ["cam_a", "cam_b"]
+    captures = pd.read_csv(results / "raw" / "captures.csv")
+    for name in raw["cameras"]:
+        for shard in (0, 1):
+            frames = list(read_depth_frames(results / "raw" / "bags" / f"{name}_shard{shard}.bag"))
+            rows = captures[captures["shard"] == shard]
+            assert len(frames) == 2 * len(rows)  # frames_per_capture: 2
+            times = np.array([f.time_s for f in frames])
+            inside = (times[:, None] >= rows["t_start"].to_numpy() - 1e-6) & (
+                times[:, None] <= rows["t_end"].to_numpy() + 1e-6
+            )
+            assert np.all(inside.sum(axis=1) == 1)  # every frame in exactly one window
+    assert (results / "sim" / "hysteresis.png").stat().st_size > 20_000
     # a second run has nothing to do
     again = snakemake(tmp_path, "all", "benchmarks", "-n", "--configfile", SMALL)
     assert "Nothing to be done" in again.stdout + again.stderr
+    # pointed at a recorded raw directory, the pipeline skips the simulation
+    recorded = tmp_path / "recorded"
+    shutil.copytree(results / "raw", recorded)
+    real = tmp_path / "real.yaml"
+    config = yaml.safe_load(Path(SMALL).read_text())
+    config["raw"] = {"source": str(recorded)}
+    real.write_text(yaml.safe_dump(config))
+    elsewhere = tmp_path / "elsewhere"
+    plan = snakemake(elsewhere, "raw", "-n", "--configfile", str(real))
+    assert plan.returncode == 0, plan.stderr
+    assert "validate_raw" in plan.stdout and "simulate_shard" not in plan.stdout
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        ({"grid": {"levels": 2, "max_total_pull": 0.001}}, "no configuration has a total pull"),
+        (
+            {
+                "cameras": [
+                    {"name": "c", "serial": "1", "position": [0.35, 0, 0.1], "look_at": [1, 0, 0.1]}
+                ]
+            },
+            "camera c: sees 0% of the straight robot",
+        ),
+        (
+            {
+                "cameras": [
+                    {
+                        "name": "c",
+                        "serial": "1",
+                        "transform": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 1, 1]],
+                    }
+                ]
+            },
+            "the last row must be [0, 0, 0, 1]",
+        ),
+    ],
+)
+def test_a_bad_simulation_config_stops_before_any_work(tmp_path, edit, message):
+    config = yaml.safe_load(Path(SMALL).read_text())
+    config["simulation"].update(edit)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(config))
+    result = snakemake(tmp_path, "--cores", "1", "--configfile", str(bad))
+    assert result.returncode != 0
+    assert message in result.stderr
+    assert not (tmp_path / "results").exists()
 
 
 def test_a_bad_config_stops_before_any_job_with_one_clear_line(tmp_path):

@@ -5,8 +5,9 @@ from pathlib import Path
 from snakemake.exceptions import WorkflowError
 from snakemake.utils import min_version
 
+from tdcr_mdn.capture.simulate import settings_from_config
 from tdcr_mdn.errors import TdcrError
-from tdcr_mdn.robot import load_robot_spec
+from tdcr_mdn.robot import CosseratRod, load_robot_spec
 from tdcr_mdn.schema import load_schema, validate
 
 min_version("9.0")
@@ -28,7 +29,12 @@ def _validated_config():
     schema = load_schema(Path(workflow.current_basedir) / "../schemas/config.schema.yaml")
     try:
         checked = validate(config, schema, f"config ({sources})")
-        load_robot_spec(repo_path(checked["robot"]))  # fail now, not in the first job
+        # fail now, not in the first job: the robot spec, and the simulated rig
+        spec = load_robot_spec(repo_path(checked["robot"]))
+        if checked["raw"]["source"] == "simulate":
+            settings_from_config(checked["simulation"], CosseratRod(spec))
+        elif not Path(checked["raw"]["source"]).is_dir():
+            raise TdcrError(f"raw.source: {checked['raw']['source']} is not a directory")
     except TdcrError as error:
         raise WorkflowError(str(error)) from None
     return checked
@@ -36,4 +42,9 @@ def _validated_config():
 
 config.update(_validated_config())
 ROBOT_SPEC = repo_path(config["robot"])
+# the raw directory: simulated into results/raw, or a real rig's recordings used as they are
+SIMULATE = config["raw"]["source"] == "simulate"
+RAW_DIR = "results/raw" if SIMULATE else config["raw"]["source"]
+CAMERA_NAMES = [camera["name"] for camera in config["simulation"]["cameras"]]
+SHARDS = list(range(config["simulation"]["shards"]))
 ENV = "../envs/tdcr-mdn.yaml"  # conda env of every rule (relative to workflow/rules/)

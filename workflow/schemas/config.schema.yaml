@@ -31,6 +31,155 @@ properties:
         minimum: 1
         default: 2000
         description: random configurations whose tips show the workspace
+  raw:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      source:
+        type: string
+        default: simulate
+        description: >
+          "simulate" (default) makes results/raw from the simulated robot and cameras; any other
+          value is the path of a raw directory recorded on a real rig (docs/raw-data.md), which
+          the pipeline then uses as it is, skipping the simulation
+  simulation:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      grid:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          levels:
+            description: values per tendon between its limits (one number, or one per tendon)
+            oneOf:
+              - {type: integer, minimum: 1}
+              - {type: array, minItems: 1, items: {type: integer, minimum: 1}}
+            default: 8
+          max_total_pull:
+            description: keep configurations whose summed positive displacement is at most this, m (null keeps all)
+            type: [number, "null"]
+            exclusiveMinimum: 0
+            default: 0.075
+      starts_per_configuration: {type: integer, minimum: 1, default: 5}
+      shards:
+        type: integer
+        minimum: 1
+        default: 8
+        description: collection sessions, simulated as parallel jobs
+      frames_per_capture: {type: integer, minimum: 1, default: 1}
+      capture_period:
+        type: number
+        exclusiveMinimum: 0
+        default: 0.5
+        description: s between the starts of consecutive captures in the bag timeline
+      robot_effects:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: unmodelled effects of the physical robot (src/tdcr_mdn/robot/stochastic.py)
+        properties:
+          play_max:
+            description: friction play per tendon, m (one number, or one per tendon)
+            oneOf:
+              - {type: number, minimum: 0}
+              - {type: array, items: {type: number, minimum: 0}}
+            default: [0.0004, 0.0004, 0.0004, 0.0006]
+          operators: {type: integer, minimum: 1, default: 8}
+          capstan_loss:
+            description: fraction of the tension lost or gained along a tendon by friction
+            oneOf:
+              - {type: number, minimum: 0, maximum: 1}
+              - {type: array, items: {type: number, minimum: 0, maximum: 1}}
+            default: [0.005, 0.005, 0.005, 0.0075]
+          slip_std:
+            description: stick-slip on arrival, m (standard deviation per tendon per capture)
+            oneOf:
+              - {type: number, minimum: 0}
+              - {type: array, items: {type: number, minimum: 0}}
+            default: 0.00004
+          pretension_std:
+            description: pretension offset per tendon per session, m (standard deviation)
+            oneOf:
+              - {type: number, minimum: 0}
+              - {type: array, items: {type: number, minimum: 0}}
+            default: 0.00005
+          gravity:
+            description: m/s^2 in the robot base frame (the paper's robot points up)
+            type: array
+            minItems: 3
+            maxItems: 3
+            items: {type: number}
+            default: [0.0, 0.0, -9.80665]
+      scene:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          table_z: {type: number, exclusiveMaximum: 0, default: -0.04, description: "table top height, m (the base is at 0)"}
+          table_size: {type: number, exclusiveMinimum: 0, default: 0.6, description: "m"}
+          mount_radius: {type: number, exclusiveMinimum: 0, default: 0.02, description: "base mount, m"}
+      camera_model:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          width: {type: integer, minimum: 16, default: 424}
+          height: {type: integer, minimum: 16, default: 240}
+          hfov_deg: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 180, default: 87.0}
+          fps: {type: integer, minimum: 1, default: 30}
+          depth_units: {type: number, exclusiveMinimum: 0, default: 0.0001, description: "m per unit"}
+          noise:
+            type: object
+            additionalProperties: false
+            default: {}
+            properties:
+              noise_per_m2: {type: number, minimum: 0, default: 0.005, description: "sigma = c z^2, 1/m"}
+              min_range: {type: number, minimum: 0, default: 0.07}
+              max_range: {type: number, exclusiveMinimum: 0, default: 0.5}
+              grazing_angle_deg: {type: number, minimum: 0, maximum: 90, default: 80.0}
+              edge_jump: {type: number, exclusiveMinimum: 0, default: 0.01}
+              edge_dropout: {type: number, minimum: 0, maximum: 1, default: 0.5}
+              dropout: {type: number, minimum: 0, maximum: 1, default: 0.002}
+              holes_per_frame: {type: number, minimum: 0, default: 2.0}
+              hole_radius_px:
+                type: array
+                minItems: 2
+                maxItems: 2
+                items: {type: number, minimum: 0}
+                default: [1.0, 3.0]
+      cameras:
+        type: array
+        minItems: 1
+        description: each camera gives either transform (4x4 camera-to-robot) or position and look_at (m)
+        items:
+          type: object
+          additionalProperties: false
+          required: [name, serial]
+          properties:
+            name: {type: string, pattern: "^[A-Za-z0-9_-]+$"}
+            serial: {type: string}
+            position: {type: array, minItems: 3, maxItems: 3, items: {type: number}}
+            look_at: {type: array, minItems: 3, maxItems: 3, items: {type: number}}
+            up: {type: array, minItems: 3, maxItems: 3, items: {type: number}}
+            transform:
+              type: array
+              minItems: 4
+              maxItems: 4
+              items: {type: array, minItems: 4, maxItems: 4, items: {type: number}}
+        default:
+          - {name: cam_a, serial: "130322270001", position: [0.35, 0.0, 0.1], look_at: [0.0, 0.0, 0.1]}
+          - {name: cam_b, serial: "130322270002", position: [-0.35, 0.0, 0.1], look_at: [0.0, 0.0, 0.1]}
+      hysteresis_figure:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          amplitude_fraction: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
+          arrival_starts: {type: integer, minimum: 2, default: 40}
   benchmarks:
     type: object
     additionalProperties: false

@@ -214,13 +214,15 @@ class CosseratRod:
         gravity: Sequence[float] | None = None,
         tip_force: Sequence[float] | None = None,
         tip_moment: Sequence[float] | None = None,
+        max_tensions: Sequence[float] | np.ndarray | None = None,
         tolerance: float = 1e-9,
         max_iterations: int = 50,
     ) -> RobotShape:
         """Shape for commanded tendon displacements (m, within each displacement_limits).
 
         warm_start: a previous solution (e.g. the last state along a path); its tensions and
-        compliance start the solve. tolerance: on each tendon's length, m.
+        compliance start the solve. max_tensions (N): tension limits for this solve instead of
+        the spec's (e.g. reduced by friction). tolerance: on each tendon's length, m.
         """
         q = self._check_input(
             displacements,
@@ -232,6 +234,11 @@ class CosseratRod:
         )
         loads = self._loads(gravity, tip_force, tip_moment)
         m = q.size
+        tau_max = self._tau_max
+        if max_tensions is not None:
+            tau_max = self._check_input(
+                max_tensions, "max_tensions", self._zero_m, np.full(m, np.inf), "N", "max_tension"
+            )
         if warm_start is not None and warm_start.compliance is not None:
             tau = warm_start.tensions.astype(float).copy()
             compliance = warm_start.compliance.copy()
@@ -240,7 +247,7 @@ class CosseratRod:
             compliance = np.zeros((m, m))
         _kernels.solve_displacements(
             self._table, self._consts, self._no_load if loads is None else loads, tau,
-            self._nodes, self._work, self._aux, self.straight_lengths - q, self._tau_max,
+            self._nodes, self._work, self._aux, self.straight_lengths - q, tau_max,
             compliance, warm_start is not None and warm_start.compliance is not None,
             self._scratch_nodes, tolerance, max_iterations, self._stats,
         )  # fmt: skip

@@ -1,0 +1,39 @@
+"""Rule raw_index: captures.csv and cameras.yaml of the simulated raw directory."""
+
+import os
+
+import pandas as pd
+
+from tdcr_mdn.capture.raw import CameraRecord, write_cameras_yaml, write_captures_csv
+from tdcr_mdn.capture.simulate import settings_from_config
+from tdcr_mdn.robot import CosseratRod, load_robot_spec
+from tdcr_mdn.workflow import job_log
+
+with job_log(snakemake) as log:
+    rod = CosseratRod(load_robot_spec(snakemake.input.robot))
+    settings = settings_from_config(snakemake.params.simulation, rod)
+    captures = pd.concat([pd.read_csv(path) for path in snakemake.input.captures])
+    captures = captures.sort_values("capture_id").reset_index(drop=True)
+    write_captures_csv(snakemake.output.captures, captures)
+    raw_dir = os.path.dirname(snakemake.output.cameras)
+    records = [
+        CameraRecord(
+            name=placement.name,
+            serial=placement.serial,
+            bags={
+                shard: os.path.relpath(
+                    os.path.join("results/raw/bags", f"{placement.name}_shard{shard}.bag"), raw_dir
+                )
+                for shard in snakemake.params.shards
+            },
+            camera_to_robot=placement.camera_to_robot,
+        )
+        for placement in settings.placements
+    ]
+    write_cameras_yaml(snakemake.output.cameras, records)
+    log.info(
+        "%d captures, %d cameras x %d shards",
+        len(captures),
+        len(records),
+        len(snakemake.params.shards),
+    )

@@ -1,0 +1,181 @@
+"""The raw data layout: the contract between a collection rig (simulated or real) and ingestion.
+
+A raw directory holds (see docs/raw-data.md):
+
+* ``captures.csv``: one row per capture: capture_id, config_id, start_id, shard, t_start,
+  t_end (s, the time window of the capture's frames in the shard's bags), d1..dM (target
+  displacements, m), start_d1..start_dM (start displacements, m);
+* ``cameras.yaml``: per camera: serial, the bag of each shard (relative to the directory), the
+  4x4 camera-to-robot transform, and optional intrinsics overriding those in the bags;
+* the bags.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import yaml
+
+from tdcr_mdn.capture.camera import check_rigid
+from tdcr_mdn.errors import TdcrError
+from tdcr_mdn.io import write_text
+from tdcr_mdn.schema import load_yaml
+
+CAPTURE_COLUMNS = ["capture_id", "config_id", "start_id", "shard", "t_start", "t_end"]
+
+
+@dataclass(frozen=True)
+class CameraRecord:
+    """One camera of a raw directory (paths relative to the directory)."""
+
+    name: str
+    serial: str
+    bags: dict[int, str]
+    camera_to_robot: np.ndarray
+    intrinsics: dict[str, float] | None = None
+
+    def to_yaml(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "serial": self.serial,
+            "bags": {int(k): v for k, v in sorted(self.bags.items())},
+            "camera_to_robot": [[float(x) + 0.0 for x in row] for row in self.camera_to_robot],
+        }
+        if self.intrinsics is not None:
+            out["intrinsics"] = dict(self.intrinsics)
+        return out
+
+
+def write_cameras_yaml(path: str | Path, cameras: list[CameraRecord]) -> None:
+    text = (
+        "# Cameras of this raw directory: serial, the bag of each shard (relative to this file),\n"
+        "# the 4x4 camera-to-robot transform (optical frame: x right, y down, z forward; m).\n"
+    )
+    text += yaml.safe_dump(
+        {"cameras": {c.name: c.to_yaml() for c in cameras}},
+        sort_keys=False,
+        default_flow_style=None,
+    )
+    write_text(path, text)
+
+
+def read_cameras_yaml(path: str | Path) -> list[CameraRecord]:
+    """Cameras of a raw directory, validated (rigid transforms, bags that exist)."""
+    path = Path(path)
+    data = load_yaml(path, "cameras file")
+    if (
+        not isinstance(data, dict)
+        or not isinstance(data.get("cameras"), dict)
+        or not data["cameras"]
+    ):
+        raise TdcrError(f"{path}: expected a mapping 'cameras' with one entry per camera")
+    records = []
+    for name, entry in data["cameras"].items():
+        where = f"{path}: cameras.{name}"
+        if not isinstance(entry, dict):
+            raise TdcrError(f"{where}: expected a mapping")
+        for key in ("serial", "bags", "camera_to_robot"):
+            if key not in entry:
+                raise TdcrError(f"{where}: '{key}' is missing")
+        if not isinstance(entry["bags"], dict) or not entry["bags"]:
+            raise TdcrError(f"{where}.bags: expected a mapping shard -> bag file")
+        bags = {}
+        for shard, bag in entry["bags"].items():
+            try:
+                shard_index = int(shard)
+            except (TypeError, ValueError):
+                raise TdcrError(f"{where}.bags: shard {shard!r} is not an integer") from None
+            if not (path.parent / str(bag)).is_file():
+                raise TdcrError(f"{where}.bags.{shard}: {path.parent / str(bag)} not found")
+            bags[shard_index] = str(bag)
+        records.append(CameraRecord(
+            name=str(name),
+            serial=str(entry["serial"]),
+            bags=bags,
+            camera_to_robot=check_rigid(entry["camera_to_robot"], f"{where}.camera_to_robot"),
+            intrinsics=entry.get("intrinsics"),
+        ))  # fmt: skip
+    return records
+
+
+def write_captures_csv(path: str | Path, captures: pd.DataFrame) -> None:
+    write_text(path, captures.to_csv(index=False, float_format="%.10g"))
+
+
+def read_captures_csv(path: str | Path) -> pd.DataFrame:
+    """captures.csv, validated: required columns, types, unique ids, t_start <= t_end."""
+    path = Path(path)
+    try:
+        table = pd.read_csv(path)
+    except FileNotFoundError:
+        raise TdcrError(f"{path}: captures file not found") from None
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as error:
+        raise TdcrError(f"{path}: not a CSV table ({str(error).splitlines()[0]})") from None
+    missing = [c for c in CAPTURE_COLUMNS if c not in table.columns]
+    targets = sorted(
+        (c for c in table.columns if re.fullmatch(r"d\d+", c)), key=lambda c: int(c[1:])
+    )
+    if missing or not targets:
+        raise TdcrError(f"{path}: missing columns {missing or ['d1', '...']}")
+    expected = [f"d{i + 1}" for i in range(len(targets))]
+    if targets != expected:
+        raise TdcrError(f"{path}: target columns must be d1..d{len(targets)}, got {targets}")
+    for column in [*CAPTURE_COLUMNS, *targets]:
+        values = pd.to_numeric(table[column], errors="coerce")
+        bad = values.isna() | ~np.isfinite(values)
+        if bad.any():
+            row = int(np.argmax(bad.to_numpy()))
+            raise TdcrError(
+                f"{path}: row {row + 2}, column {column}: "
+                f"{table[column].iloc[row]!r} is not a finite number"
+            )
+        table[column] = values
+    for column in ("capture_id", "config_id", "start_id", "shard"):
+        if not np.all(table[column] == np.round(table[column])):
+            raise TdcrError(f"{path}: column {column} must hold integers")
+        table[column] = table[column].astype(np.int64)
+    floats = ["t_start", "t_end", *targets, *(c for c in table.columns if c.startswith("start_d"))]
+    table[floats] = table[floats].astype(np.float64)
+    duplicated = table["capture_id"].duplicated()
+    if duplicated.any():
+        row = int(np.argmax(duplicated.to_numpy()))
+        raise TdcrError(
+            f"{path}: row {row + 2}: capture_id {table['capture_id'].iloc[row]} appears twice"
+        )
+    backwards = table["t_end"] < table["t_start"]
+    if backwards.any():
+        row = int(np.argmax(backwards.to_numpy()))
+        raise TdcrError(f"{path}: row {row + 2}: t_end is before t_start")
+    return table
+
+
+def validate_raw_directory(raw_dir: str | Path) -> dict[str, Any]:
+    """Check a raw directory against the contract: every shard in captures.csv has a bag for
+    every camera. Returns a summary (counts, shards, cameras)."""
+    raw_dir = Path(raw_dir)
+    captures = read_captures_csv(raw_dir / "captures.csv")
+    cameras = read_cameras_yaml(raw_dir / "cameras.yaml")
+    shards = sorted(int(s) for s in captures["shard"].unique())
+    for camera in cameras:
+        missing = [s for s in shards if s not in camera.bags]
+        if missing:
+            raise TdcrError(
+                f"{raw_dir / 'cameras.yaml'}: camera {camera.name} has no bag for "
+                f"shard(s) {missing} of captures.csv"
+            )
+    n_tendons = sum(1 for c in captures.columns if re.fullmatch(r"d\d+", c))
+    return {
+        "raw_dir": str(raw_dir),
+        "captures": len(captures),
+        "configurations": int(captures["config_id"].nunique()),
+        "shards": shards,
+        "cameras": [c.name for c in cameras],
+        "tendons": n_tendons,
+        "bag_bytes": sum(
+            (raw_dir / bag).stat().st_size for c in cameras for bag in c.bags.values()
+        ),
+    }

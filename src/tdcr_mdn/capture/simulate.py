@@ -1,0 +1,226 @@
+"""Simulated collection sessions: the stochastic robot, the protocol, two cameras, bags.
+
+:func:`simulate_shard` runs one shard (one collection session) of the plan: it commands the
+robot to each capture's start and then its target along straight lines, solves the shape on
+arrival, renders every camera, and appends the frames to that camera's bag. It returns the
+shard's rows of ``captures.csv`` (with their time windows) and the true shapes (which a real rig
+would not have; they are kept beside the raw directory for evaluation only).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from tdcr_mdn.capture.bag import RealSenseBagWriter
+from tdcr_mdn.capture.camera import (
+    CameraModel,
+    DepthNoise,
+    VirtualCamera,
+    check_rigid,
+    coverage,
+    look_at_transform,
+)
+from tdcr_mdn.capture.protocol import displacement_columns
+from tdcr_mdn.capture.scene import robot_mesh, surroundings
+from tdcr_mdn.errors import TdcrError
+from tdcr_mdn.robot import CosseratRod
+from tdcr_mdn.robot.stochastic import RobotEffects, StochasticRobot
+
+
+@dataclass(frozen=True)
+class CameraPlacement:
+    """A camera's name, serial number and 4x4 camera-to-robot transform (m)."""
+
+    name: str
+    serial: str
+    camera_to_robot: np.ndarray
+
+
+def camera_model_from_config(section: Mapping[str, Any]) -> CameraModel:
+    noise = dict(section.get("noise", {}))
+    if "hole_radius_px" in noise:
+        noise["hole_radius_px"] = tuple(noise["hole_radius_px"])
+    values = {k: v for k, v in section.items() if k != "noise"}
+    return CameraModel(**values, noise=DepthNoise(**noise))
+
+
+def camera_placements(cameras: list[Mapping[str, Any]]) -> list[CameraPlacement]:
+    """Placements from the config: each camera gives ``transform`` (4x4) or ``position`` and
+    ``look_at`` (and optionally ``up``); a transform must be rigid."""
+    placements = []
+    for i, camera in enumerate(cameras):
+        where = f"simulation.cameras[{i}] ({camera.get('name', '?')})"
+        if "transform" in camera:
+            transform = check_rigid(camera["transform"], f"{where}.transform")
+        elif "position" in camera and "look_at" in camera:
+            transform = look_at_transform(
+                camera["position"], camera["look_at"], camera.get("up", [0.0, 0.0, 1.0])
+            )
+        else:
+            raise TdcrError(f"{where}: give either transform or position and look_at")
+        placements.append(CameraPlacement(str(camera["name"]), str(camera["serial"]), transform))
+    names = [p.name for p in placements]
+    if len(set(names)) != len(names):
+        raise TdcrError(f"simulation.cameras: names must be unique, got {names}")
+    return placements
+
+
+def check_cameras_see_robot(
+    rod: CosseratRod, model: CameraModel, placements: list[CameraPlacement], minimum: float = 0.9
+) -> None:
+    """TdcrError unless every camera sees (in the image, within range) at least ``minimum`` of
+    the straight robot's backbone nodes."""
+    straight = rod.solve_tensions(np.zeros(rod.spec.n_tendons)).positions
+    for placement in placements:
+        seen = coverage(straight, placement.camera_to_robot, model)
+        if seen < minimum:
+            raise TdcrError(
+                f"camera {placement.name}: sees {100 * seen:.0f}% of the straight robot's "
+                f"backbone within [{model.noise.min_range}, {model.noise.max_range}] m "
+                f"(needs {100 * minimum:.0f}%): check its position and look_at"
+            )
+
+
+def simulate_shard(
+    rod: CosseratRod,
+    settings: SimulationSettings,
+    plan: pd.DataFrame,
+    shard: int,
+    bag_paths: Mapping[str, str | Path],
+    seed: int,
+    threads: int = 1,
+    log: logging.Logger | None = None,
+) -> tuple[pd.DataFrame, dict[str, np.ndarray]]:
+    """Simulate one shard; returns its captures table and the true shapes (see module doc)."""
+    log = log or logging.getLogger(__name__)
+    effects, model, placements = settings.effects, settings.model, settings.placements
+    scene, capture_period = settings.scene, settings.capture_period
+    frames_per_capture = settings.frames_per_capture
+    rows = plan[plan["shard"] == shard].sort_values("order")
+    if rows.empty:
+        raise TdcrError(f"shard {shard}: the plan has no captures for it")
+    m = rod.spec.n_tendons
+    targets = rows[displacement_columns(m)].to_numpy()
+    starts = rows[displacement_columns(m, "start_d")].to_numpy()
+    robot = StochasticRobot(rod, effects, np.random.default_rng([seed, shard, 1]))
+    meshes = surroundings(scene["table_z"], scene["table_size"], scene["mount_radius"])
+    cameras = [VirtualCamera(model, p.camera_to_robot, meshes, threads) for p in placements]
+    noise_rngs = [np.random.default_rng([seed, shard, 2, i]) for i in range(len(cameras))]
+    writers = [
+        RealSenseBagWriter(
+            bag_paths[p.name],
+            serial=p.serial,
+            depth=model.intrinsics,
+            color=model.intrinsics,
+            depth_units=model.depth_units,
+            fps=model.fps,
+        )
+        for p in placements
+    ]
+    n = len(rows)
+    t_start = np.empty(n)
+    t_end = np.empty(n)
+    truth = {
+        "capture_id": rows["capture_id"].to_numpy(),
+        "positions": np.empty((n, len(rod.s), 3), dtype=np.float32),
+        "effective_displacements": np.empty((n, m)),
+        "tensions": np.empty((n, m)),
+    }
+    began = time.perf_counter()
+    previous = None
+    try:
+        for k in range(n):
+            robot.move(starts[k])
+            robot.move(targets[k])
+            shape = robot.capture_shape(warm_start=previous)
+            previous = shape
+            mesh = robot_mesh(rod.spec, shape)
+            t0 = k * capture_period
+            for camera, writer, rng in zip(cameras, writers, noise_rngs, strict=True):
+                clean = camera.render_clean(mesh)
+                for frame in range(frames_per_capture):
+                    writer.write(t0 + frame / model.fps, *camera.degrade(clean, rng))
+            t_start[k], t_end[k] = t0, t0 + (frames_per_capture - 1) / model.fps
+            truth["positions"][k] = shape.positions
+            truth["effective_displacements"][k] = shape.displacements
+            truth["tensions"][k] = shape.tensions
+            if (k + 1) % 100 == 0 or k + 1 == n:
+                elapsed = time.perf_counter() - began
+                log.info(
+                    "shard %d: %d/%d captures, %.1f s, %.1f ms per capture, ETA %.0f s",
+                    shard,
+                    k + 1,
+                    n,
+                    elapsed,
+                    1e3 * elapsed / (k + 1),
+                    elapsed / (k + 1) * (n - k - 1),
+                )
+        for writer in writers:
+            writer.close()
+    except BaseException:
+        for writer in writers:
+            writer.__exit__(RuntimeError, None, None)  # removes the partial bag
+        raise
+    captures = rows.drop(columns=["order"]).copy()
+    captures.insert(4, "t_start", t_start)
+    captures.insert(5, "t_end", t_end)
+    return captures, truth
+
+
+@dataclass(frozen=True)
+class SimulationSettings:
+    """The ``simulation`` section of the workflow config, parsed and checked."""
+
+    effects: RobotEffects
+    model: CameraModel
+    placements: list[CameraPlacement]
+    scene: Mapping[str, float]
+    grid: np.ndarray
+    starts_per_configuration: int
+    shards: int
+    frames_per_capture: int
+    capture_period: float
+
+
+def settings_from_config(section: Mapping[str, Any], rod: CosseratRod) -> SimulationSettings:
+    """Parse and check everything before any work starts: the grid is not empty, the shards
+    fit it, every camera pose is rigid and sees the robot."""
+    from tdcr_mdn.capture.protocol import configuration_grid
+
+    grid = configuration_grid(
+        rod.spec, section["grid"]["levels"], section["grid"]["max_total_pull"]
+    )
+    if section["shards"] > len(grid):
+        raise TdcrError(
+            f"simulation.shards: {section['shards']} is more than the "
+            f"{len(grid)} configurations of the grid"
+        )
+    model = camera_model_from_config(section["camera_model"])
+    if model.noise.min_range >= model.noise.max_range:
+        raise TdcrError("simulation.camera_model.noise: min_range must be below max_range")
+    placements = camera_placements(section["cameras"])
+    check_cameras_see_robot(rod, model, placements)
+    if section["frames_per_capture"] / model.fps > section["capture_period"]:
+        raise TdcrError(
+            f"simulation.capture_period: {section['capture_period']} s is shorter than "
+            f"{section['frames_per_capture']} frames at {model.fps} fps"
+        )
+    return SimulationSettings(
+        effects=RobotEffects.from_config(section["robot_effects"], rod.spec.n_tendons),
+        model=model,
+        placements=placements,
+        scene=dict(section["scene"]),
+        grid=grid,
+        starts_per_configuration=section["starts_per_configuration"],
+        shards=section["shards"],
+        frames_per_capture=section["frames_per_capture"],
+        capture_period=section["capture_period"],
+    )

@@ -1,0 +1,245 @@
+"""Virtual data collection: protocol, scene, cameras, raw layout, and one simulated shard."""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+from conftest import REPO
+
+from tdcr_mdn.capture.camera import (
+    CameraModel,
+    DepthNoise,
+    VirtualCamera,
+    check_rigid,
+    look_at_transform,
+    project,
+)
+from tdcr_mdn.capture.protocol import configuration_grid, displacement_columns, plan_captures
+from tdcr_mdn.capture.raw import (
+    CameraRecord,
+    read_cameras_yaml,
+    read_captures_csv,
+    validate_raw_directory,
+    write_cameras_yaml,
+    write_captures_csv,
+)
+from tdcr_mdn.capture.scene import Mesh, robot_mesh, surroundings
+from tdcr_mdn.capture.simulate import settings_from_config, simulate_shard
+from tdcr_mdn.errors import TdcrError
+from tdcr_mdn.schema import load_schema, validate
+
+SCHEMA = load_schema(REPO / "workflow" / "schemas" / "config.schema.yaml")
+
+
+def simulation_section(**changes) -> dict:
+    config = validate(yaml.safe_load((REPO / "config" / "small.yaml").read_text()), SCHEMA, "t")
+    section = copy.deepcopy(config["simulation"])
+    section.update(changes)
+    return section
+
+
+def test_the_paper_grid_has_about_2530_configurations_inside_the_limits(paper_spec):
+    grid = configuration_grid(paper_spec, 8, 0.075)
+    assert len(grid) == 2563
+    limits = paper_spec.displacement_limits
+    assert np.all((grid >= limits[:, 0]) & (grid <= limits[:, 1]))
+    assert np.all(np.clip(grid, 0, None).sum(axis=1) <= 0.075 + 1e-12)
+    assert len(configuration_grid(paper_spec, [2, 3, 1, 1])) == 6
+
+
+def test_an_impossible_grid_is_refused(paper_spec):
+    with pytest.raises(TdcrError, match="no configuration has a total pull"):
+        configuration_grid(paper_spec, [2, 2, 2, 2], -0.5)
+    with pytest.raises(TdcrError, match="expected 1 or 4 values"):
+        configuration_grid(paper_spec, [2, 2])
+
+
+def test_the_plan_follows_the_protocol(paper_spec):
+    grid = configuration_grid(paper_spec, 3, 0.05)
+    plan = plan_captures(paper_spec, grid, 3, 4, seed=1)
+    assert len(plan) == len(grid) * 3
+    assert plan["capture_id"].tolist() == list(range(len(plan)))
+    per_config = plan.groupby("config_id")
+    assert (per_config["start_id"].nunique() == 3).all()
+    assert (per_config["shard"].nunique() == 1).all()  # a target's starts share a session
+    np.testing.assert_allclose(
+        plan[displacement_columns(4)].to_numpy(), grid[plan["config_id"].to_numpy()]
+    )
+    starts = plan[displacement_columns(4, "start_d")].to_numpy()
+    limits = paper_spec.displacement_limits
+    assert np.all((starts >= limits[:, 0]) & (starts <= limits[:, 1]))
+    # each shard's session order is a permutation, and the plan is reproducible
+    for _, rows in plan.groupby("shard"):
+        assert sorted(rows["order"]) == list(range(len(rows)))
+    pd.testing.assert_frame_equal(plan, plan_captures(paper_spec, grid, 3, 4, seed=1))
+
+
+def test_look_at_puts_the_target_on_the_principal_point():
+    model = CameraModel()
+    transform = look_at_transform([0.3, 0.2, 0.15], [0.0, 0.01, 0.1])
+    check_rigid(transform, "t")
+    uv, z = project(np.array([[0.0, 0.01, 0.1]]), transform, model.intrinsics)
+    np.testing.assert_allclose(uv[0], [model.intrinsics.ppx, model.intrinsics.ppy], atol=1e-9)
+    assert z[0] == pytest.approx(np.linalg.norm([0.3, 0.19, 0.05]))
+    # image "down" is world -z for an upright camera
+    uv_low, _ = project(np.array([[0.0, 0.01, 0.05]]), transform, model.intrinsics)
+    assert uv_low[0, 1] > model.intrinsics.ppy
+
+
+@pytest.mark.parametrize(
+    ("matrix", "message"),
+    [
+        (np.diag([1.0, 1.0, 1.0, 1.0])[:3], "expected a 4x4"),
+        (np.diag([2.0, 1.0, 1.0, 1.0]), "not a rotation"),
+        (np.diag([1.0, 1.0, -1.0, 1.0]), "not a rotation"),
+        (np.vstack([np.eye(4)[:3], [0.1, 0, 0, 1]]), "last row"),
+    ],
+)
+def test_poses_that_are_not_rigid_transforms_are_refused(matrix, message):
+    with pytest.raises(TdcrError, match=message):
+        check_rigid(matrix, "cameras[0].transform")
+
+
+def quiet_model(**noise) -> CameraModel:
+    off = {"noise_per_m2": 0.0, "dropout": 0.0, "holes_per_frame": 0.0, "edge_dropout": 0.0}
+    return CameraModel(noise=DepthNoise(**{**off, **noise}))
+
+
+def test_a_plane_renders_at_its_closed_form_depth():
+    height = 0.3  # camera looking straight down at the table from 0.3 m above it
+    transform = look_at_transform([0, 0, height - 0.04], [0, 0, -0.04], up=[0, 1, 0])
+    table = surroundings(-0.04, 2.0, 0.0001)[:1]
+    camera = VirtualCamera(quiet_model(), transform, table)
+    empty = Mesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int32), "robot")
+    depth, colour = camera.degrade(camera.render_clean(empty), np.random.default_rng(0))
+    assert np.all(depth == round(height / 0.0001))  # every pixel: z = 0.3 m exactly
+    assert colour.dtype == np.uint8 and colour.shape == (240, 424, 3)
+    # with noise on: sigma = c z^2
+    noisy = VirtualCamera(quiet_model(noise_per_m2=0.01), transform, table)
+    depth, _ = noisy.degrade(noisy.render_clean(empty), np.random.default_rng(0))
+    sigma = (depth.astype(float) * 0.0001).std()
+    assert sigma == pytest.approx(0.01 * height**2, rel=0.05)
+
+
+def test_out_of_range_and_grazing_pixels_are_invalid():
+    # 1 cm above the table, looking along it: the table is seen at grazing incidence
+    transform = look_at_transform([0.0, -0.3, -0.03], [0.0, 0.0, -0.04])
+    camera = VirtualCamera(quiet_model(), transform, surroundings(-0.04, 2.0, 0.02))
+    empty = Mesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int32), "robot")
+    clean = camera.render_clean(empty)
+    depth, _ = camera.degrade(clean, np.random.default_rng(0))
+    z = clean["depth"]
+    assert np.all(depth[z > 0.5] == 0) and np.all(depth[~np.isfinite(z)] == 0)
+    grazing = np.isfinite(z) & (z < 0.5) & (clean["cos"] < np.cos(np.radians(80)))
+    assert grazing.any() and np.all(depth[grazing] == 0)
+
+
+def test_every_rendered_robot_point_lies_on_the_robot(paper_rod):
+    shape = paper_rod.solve_displacements([0.012, -0.01, -0.01, 0.004])
+    spec = paper_rod.spec
+    mesh = robot_mesh(spec, shape)
+    transform = look_at_transform([0.35, 0.0, 0.1], [0.0, 0.0, 0.1])
+    camera = VirtualCamera(quiet_model(), transform, [])
+    depth, _ = camera.degrade(camera.render_clean(mesh), np.random.default_rng(0))
+    v, u = np.nonzero(depth)
+    k = camera.intrinsics
+    z = depth[v, u] * 0.0001
+    points = np.column_stack([(u - k.ppx) / k.fx * z, (v - k.ppy) / k.fy * z, z, np.ones_like(z)])
+    points = (points @ transform.T)[:, :3]
+    assert len(points) > 500
+    # distance of every point to the backbone polyline: at most the disk radius (+ 1 unit)
+    fine = np.linspace(0, 1, 20)[:, None, None]
+    segments = shape.positions[:-1] + fine * np.diff(shape.positions, axis=0)
+    nearest = np.min(
+        np.linalg.norm(points[:, None] - segments.reshape(-1, 3)[None], axis=-1), axis=1
+    )
+    assert nearest.max() < spec.disks.radius + 2e-4
+    assert np.mean(nearest < spec.backbone.outer_radius + 5e-4) > 0.05  # the tube is seen
+
+
+def test_settings_refuse_cameras_that_do_not_see_the_robot(paper_rod):
+    away = simulation_section(
+        cameras=[
+            {"name": "cam", "serial": "1", "position": [0.35, 0, 0.1], "look_at": [1.0, 0, 0.1]}
+        ]
+    )
+    with pytest.raises(TdcrError, match="camera cam: sees 0% of the straight robot"):
+        settings_from_config(away, paper_rod)
+    bent = simulation_section(
+        cameras=[{"name": "cam", "serial": "1", "transform": np.diag([1.0, 2, 1, 1]).tolist()}]
+    )
+    with pytest.raises(TdcrError, match=r"cameras\[0\] \(cam\)\.transform: the 3x3 block"):
+        settings_from_config(bent, paper_rod)
+    with pytest.raises(TdcrError, match=r"simulation\.shards: 99 is more than"):
+        settings_from_config(simulation_section(shards=99), paper_rod)
+
+
+def test_raw_files_round_trip_and_bad_ones_name_the_row(tmp_path):
+    table = pd.DataFrame(
+        {
+            "capture_id": [0, 1],
+            "config_id": [0, 0],
+            "start_id": [0, 1],
+            "shard": [0, 0],
+            "t_start": [0.0, 0.5],
+            "t_end": [0.0, 0.5],
+            "d1": [0.01, 0.01],
+            "d2": [0.0, 0.0],
+        }
+    )
+    write_captures_csv(tmp_path / "captures.csv", table)
+    pd.testing.assert_frame_equal(read_captures_csv(tmp_path / "captures.csv"), table)
+    bad = table.astype({"d2": object})
+    bad.loc[1, "d2"] = "oops"
+    write_captures_csv(tmp_path / "bad.csv", bad)
+    with pytest.raises(TdcrError, match=r"bad\.csv: row 3, column d2: 'oops' is not a finite"):
+        read_captures_csv(tmp_path / "bad.csv")
+    write_captures_csv(tmp_path / "dup.csv", table.assign(capture_id=[4, 4]))
+    with pytest.raises(TdcrError, match="capture_id 4 appears twice"):
+        read_captures_csv(tmp_path / "dup.csv")
+    (tmp_path / "bags").mkdir()
+    (tmp_path / "bags" / "a0.bag").write_bytes(b"")
+    record = CameraRecord(
+        "cam_a", "123", {0: "bags/a0.bag"}, look_at_transform([1, 0, 0], [0, 0, 0])
+    )
+    write_cameras_yaml(tmp_path / "cameras.yaml", [record])
+    back = read_cameras_yaml(tmp_path / "cameras.yaml")[0]
+    assert back.bags == {0: "bags/a0.bag"} and back.serial == "123"
+    np.testing.assert_allclose(back.camera_to_robot, record.camera_to_robot)
+    assert validate_raw_directory(tmp_path)["captures"] == 2
+    (tmp_path / "bags" / "a0.bag").unlink()
+    with pytest.raises(TdcrError, match=r"cameras\.cam_a\.bags\.0: .*a0\.bag not found"):
+        read_cameras_yaml(tmp_path / "cameras.yaml")
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_one_shard_is_reproducible_byte_for_byte(paper_rod, tmp_path):
+    section = simulation_section(
+        grid={"levels": 2, "max_total_pull": 0.05}, starts_per_configuration=2, shards=2
+    )
+    settings = settings_from_config(section, paper_rod)
+    plan = plan_captures(paper_rod.spec, settings.grid, 2, 2, seed=0)
+    runs = []
+    for run in ("a", "b"):
+        bags = {p.name: tmp_path / f"{run}_{p.name}.bag" for p in settings.placements}
+        captures, truth = simulate_shard(paper_rod, settings, plan, 1, bags, seed=0)
+        runs.append((captures, truth, {name: _digest(path) for name, path in bags.items()}))
+    (captures, truth, digests), (captures_b, truth_b, digests_b) = runs
+    assert digests == digests_b
+    pd.testing.assert_frame_equal(captures, captures_b)
+    np.testing.assert_array_equal(truth["positions"], truth_b["positions"])
+    assert (captures["shard"] == 1).all()
+    assert np.all(np.diff(captures.sort_values("t_start")["t_start"]) >= 0.5 - 1e-12)
+    # another seed: other bags
+    bags = {p.name: tmp_path / f"c_{p.name}.bag" for p in settings.placements}
+    simulate_shard(paper_rod, settings, plan, 1, bags, seed=1)
+    assert {name: _digest(path) for name, path in bags.items()} != digests

@@ -1,0 +1,89 @@
+# Virtual data collection (raw.source: simulate): the collection plan, one job per shard (a
+# collection session: its bags and captures), then the raw directory's index files.
+
+
+rule collection_plan:
+    """The paper's protocol: grid targets, random starts, shards (one row per capture)."""
+    input:
+        robot=ROBOT_SPEC,
+    output:
+        plan="results/sim/plan.csv",
+    params:
+        simulation=config["simulation"],
+        seed=config["seed"],
+    log:
+        "results/logs/collection_plan.log",
+    benchmark:
+        "results/benchmarks/rules/collection_plan.tsv"
+    conda:
+        ENV
+    script:
+        "../../scripts/collection_plan.py"
+
+
+rule simulate_shard:
+    """One collection session: robot moves, captures, both cameras' bags."""
+    input:
+        robot=ROBOT_SPEC,
+        plan="results/sim/plan.csv",
+    output:
+        bags=expand("results/raw/bags/{camera}_shard{{shard}}.bag", camera=CAMERA_NAMES),
+        captures="results/sim/shards/shard{shard}.csv",
+        truth="results/sim/truth/shard{shard}.npz",
+    params:
+        simulation=config["simulation"],
+        seed=config["seed"],
+        cameras=CAMERA_NAMES,
+    wildcard_constraints:
+        shard=r"\d+",
+    log:
+        "results/logs/simulate_shard/shard{shard}.log",
+    benchmark:
+        "results/benchmarks/rules/simulate_shard/shard{shard}.tsv"
+    threads: 1
+    resources:
+        mem_mb=1500,
+        runtime=30,
+    conda:
+        ENV
+    script:
+        "../../scripts/simulate_shard.py"
+
+
+rule raw_index:
+    """captures.csv and cameras.yaml of the simulated raw directory."""
+    input:
+        robot=ROBOT_SPEC,
+        captures=expand("results/sim/shards/shard{shard}.csv", shard=SHARDS),
+        bags=expand("results/raw/bags/{camera}_shard{shard}.bag", camera=CAMERA_NAMES,
+                    shard=SHARDS),
+    output:
+        captures="results/raw/captures.csv",
+        cameras="results/raw/cameras.yaml",
+    params:
+        simulation=config["simulation"],
+        shards=SHARDS,
+    log:
+        "results/logs/raw_index.log",
+    conda:
+        ENV
+    script:
+        "../../scripts/raw_index.py"
+
+
+rule hysteresis_figure:
+    """The simulated robot's hysteresis loops and the spread of its arrivals."""
+    input:
+        robot=ROBOT_SPEC,
+    output:
+        figure="results/sim/hysteresis.png",
+        summary="results/sim/hysteresis.json",
+    params:
+        simulation=config["simulation"],
+        seed=config["seed"],
+    log:
+        "results/logs/hysteresis_figure.log",
+    conda:
+        ENV
+    script:
+        "../../scripts/hysteresis_figure.py"
