@@ -3,6 +3,7 @@
 #   snakemake --cores all                                  # paper scale (config/config.yaml)
 #   snakemake --cores all --configfile config/small.yaml   # small, seconds
 #   snakemake --cores all raw                              # up to the raw recordings
+#   snakemake --cores all dataset                          # up to the processed dataset
 #   snakemake --cores all benchmarks                       # speed benchmarks (not in `all`)
 #
 # One rule file per stage under workflow/rules/; common.smk validates the config first.
@@ -18,6 +19,7 @@ include: "workflow/rules/common.smk"
 include: "workflow/rules/robot.smk"
 include: "workflow/rules/simulate.smk"
 include: "workflow/rules/raw.smk"
+include: "workflow/rules/ingest.smk"
 include: "workflow/rules/benchmarks.smk"
 
 
@@ -26,3 +28,4 @@ rule all:
     input:
         rules.robot_model.output,
         rules.raw.input,
+        rules.dataset.input,

@@ -33,5 +33,11 @@ simulation:
     - {name: cam_b, serial: "130322270002", position: [-0.35, 0.0, 0.1], look_at: [0.0, 0.0, 0.1]}
   hysteresis_figure: {amplitude_fraction: 0.5, arrival_starts: 40}
 
+ingest:
+  crop: {min: [-0.2, -0.2, 0.003], max: [0.2, 0.2, 0.23]}   # robot frame, m: drops table and mount
+  outliers: {enabled: false, neighbours: 20, std_ratio: 2.0}
+  voxel_size: null
+  test_fraction: 0.1                                       # 2,563 -> 2,307 train / 256 test
+
 benchmarks:
   cosserat: {samples: 10000, warmup: 200, path_step: 0.0005}

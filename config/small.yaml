@@ -18,5 +18,9 @@ simulation:
   capture_period: 0.5
   hysteresis_figure: {amplitude_fraction: 0.5, arrival_starts: 6}
 
+ingest:
+  crop: {min: [-0.2, -0.2, 0.003], max: [0.2, 0.2, 0.23]}
+  test_fraction: 0.2
+
 benchmarks:
   cosserat: {samples: 300, warmup: 20, path_step: 0.0005}

@@ -70,6 +70,19 @@ def test_small_config_end_to_end(tmp_path):
             )
             assert np.all(inside.sum(axis=1) == 1)  # every frame in exactly one window
     assert (results / "sim" / "hysteresis.png").stat().st_size > 20_000
+    # the dataset: every configuration, its split, every capture's points inside the box
+    configurations = pd.read_parquet(results / "dataset" / "configurations.parquet")
+    points = pd.read_parquet(results / "dataset" / "points.parquet")
+    metadata = json.loads((results / "dataset" / "dataset.json").read_text())
+    assert len(configurations) == 19 and (configurations["split"] == "test").sum() == 4
+    assert set(points["capture_id"]) == set(captures["capture_id"])
+    box = metadata["bounding_box"]
+    xyz = points[["x", "y", "z"]].to_numpy()
+    assert np.all((xyz >= box["min"]) & (xyz <= box["max"]))
+    assert metadata["provenance"]["frames"] == 4 * 38 and metadata["n_tendons"] == 4
+    assert metadata["provenance"]["points"] == len(points)
+    for figure in ("fig3_point_clouds.png", "dataset_spread.png"):
+        assert (results / "figures" / figure).stat().st_size > 20_000
     # a second run has nothing to do
     again = snakemake(tmp_path, "all", "benchmarks", "-n", "--configfile", SMALL)
     assert "Nothing to be done" in again.stdout + again.stderr
@@ -89,7 +102,7 @@ def test_small_config_end_to_end(tmp_path):
 @pytest.mark.parametrize(
     ("edit", "message"),
     [
-        ({"grid": {"levels": 2, "max_total_pull": 0.001}}, "no configuration has a total pull"),
+        ({"grid": {"levels": 1, "max_total_pull": 0.001}}, "no configuration has a total pull"),
         (
             {
                 "cameras": [

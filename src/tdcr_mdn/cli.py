@@ -58,6 +58,17 @@ def _robot_shape(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bag_to_points(args: argparse.Namespace) -> int:
+    from tdcr_mdn.ingest.pointcloud import bag_to_points
+    from tdcr_mdn.io import write_ply
+
+    points, summary = bag_to_points(args.bag, args.frame)
+    write_ply(args.out, points)
+    json.dump({**summary, "out": args.out}, sys.stdout, indent=1)
+    sys.stdout.write("\n")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tdcr-mdn",
@@ -105,6 +116,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     shape.add_argument("--compact", action="store_true", help="print JSON on one line")
     shape.set_defaults(handler=_robot_shape)
+
+    bag = commands.add_parser(
+        "bag-to-points",
+        help="points of a RealSense bag's depth frames as a PLY file (camera frame)",
+        description=(
+            "Deproject every depth frame of a RealSense .bag (or frame N) with the bag's own "
+            "intrinsics and depth scale, write the points (m, the camera's optical frame: x "
+            "right, y down, z forward) to OUT.ply, and print a JSON summary."
+        ),
+    )
+    bag.add_argument("bag", metavar="BAG", help="RealSense .bag (with or without colour)")
+    bag.add_argument("out", metavar="OUT.ply", help="where to write the points")
+    bag.add_argument("--frame", type=int, metavar="N", help="only the frame numbered N")
+    bag.set_defaults(handler=_bag_to_points)
     return parser
 
 

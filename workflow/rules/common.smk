@@ -47,4 +47,18 @@ SIMULATE = config["raw"]["source"] == "simulate"
 RAW_DIR = "results/raw" if SIMULATE else config["raw"]["source"]
 CAMERA_NAMES = [camera["name"] for camera in config["simulation"]["cameras"]]
 SHARDS = list(range(config["simulation"]["shards"]))
+
+
+def _recorded_shards():
+    from tdcr_mdn.capture.raw import read_captures_csv
+
+    try:
+        captures = read_captures_csv(Path(RAW_DIR) / "captures.csv")
+    except TdcrError as error:
+        raise WorkflowError(str(error)) from None
+    return sorted(int(s) for s in captures["shard"].unique())
+
+
+# the shards to ingest: the simulated ones, or those a recorded captures.csv names
+INGEST_SHARDS = SHARDS if SIMULATE else _recorded_shards()
 ENV = "../envs/tdcr-mdn.yaml"  # conda env of every rule (relative to workflow/rules/)

@@ -11,6 +11,8 @@ rule validate_raw:
         summary="results/raw_summary.json",
     log:
         "results/logs/validate_raw.log",
+    benchmark:
+        "results/benchmarks/rules/validate_raw.tsv"
     conda:
         ENV
     script:

@@ -65,6 +65,8 @@ rule raw_index:
         shards=SHARDS,
     log:
         "results/logs/raw_index.log",
+    benchmark:
+        "results/benchmarks/rules/raw_index.tsv"
     conda:
         ENV
     script:
@@ -83,6 +85,8 @@ rule hysteresis_figure:
         seed=config["seed"],
     log:
         "results/logs/hysteresis_figure.log",
+    benchmark:
+        "results/benchmarks/rules/hysteresis_figure.tsv"
     conda:
         ENV
     script:

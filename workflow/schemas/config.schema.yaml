@@ -180,6 +180,39 @@ properties:
         properties:
           amplitude_fraction: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
           arrival_starts: {type: integer, minimum: 2, default: 40}
+  ingest:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      crop:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: bounding box around the robot's workspace in the robot base frame, m
+        properties:
+          min: {type: array, minItems: 3, maxItems: 3, items: {type: number}, default: [-0.2, -0.2, 0.003]}
+          max: {type: array, minItems: 3, maxItems: 3, items: {type: number}, default: [0.2, 0.2, 0.23]}
+      outliers:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: statistical outlier removal per capture (open3d)
+        properties:
+          enabled: {type: boolean, default: false}
+          neighbours: {type: integer, minimum: 1, default: 20}
+          std_ratio: {type: number, exclusiveMinimum: 0, default: 2.0}
+      voxel_size:
+        type: [number, "null"]
+        exclusiveMinimum: 0
+        default: null
+        description: voxel downsampling per capture, m (null = off)
+      test_fraction:
+        type: number
+        exclusiveMinimum: 0
+        exclusiveMaximum: 1
+        default: 0.1
+        description: share of configurations held out for test (the paper's 253 of 2,530)
   benchmarks:
     type: object
     additionalProperties: false

@@ -29,6 +29,7 @@ import math
 import os
 import struct
 import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -36,6 +37,7 @@ from types import TracebackType
 import numpy as np
 
 from tdcr_mdn.errors import TdcrError
+from tdcr_mdn.native import import_pyrealsense2
 
 FILE_VERSION = 3
 """The RealSense file-format version written (librealsense reads 2 and up)."""
@@ -47,6 +49,10 @@ _BAG_HEADER_BYTES = 4096  # the bag header record is padded to this so it can be
 _CHUNK_BYTES = 1 << 20  # uncompressed chunk size that triggers a flush (rosbag uses 768 KiB)
 _STATIC_TIME = (0, 1)  # ros::TIME_MIN: librealsense's stamp for the static description
 _NS = 1_000_000_000
+# Frame records are stored 1 us after their timestamp: ROS bags cannot hold time 0 and
+# librealsense plays only records after the description's stamp, yet a frame may be at 0 s.
+# The readers report the image header's stamp, which is the timestamp itself.
+_FRAME_RECORD_OFFSET_NS = 1000
 
 # Record opcodes of the ROS bag 2.0 format.
 _OP_MSG_DATA = 0x02
@@ -190,7 +196,7 @@ class DepthFrame:
     """One depth frame read back from a bag."""
 
     frame_number: int
-    time_s: float  # the frame's timestamp in seconds, as written (the bag time)
+    time_s: float  # the frame's timestamp in seconds, as written (the image header's stamp)
     depth: np.ndarray  # (H, W) uint16, raw units
     depth_units: float  # metres per unit, from the bag (never assumed)
     intrinsics: StreamIntrinsics  # from the bag
@@ -215,12 +221,16 @@ def _check_intrinsics(what: str, intr: StreamIntrinsics) -> None:
             raise TdcrError(f"{what} intrinsics: {field} must be a positive integer, got {value!r}")
     for field in ("fx", "fy", "ppx", "ppy"):
         value = getattr(intr, field)
-        if not math.isfinite(value) or (field in ("fx", "fy") and value <= 0):
-            raise TdcrError(
-                f"{what} intrinsics: {field} must be finite and positive, got {value!r}"
-            )
-    if len(intr.coeffs) != 5 or not all(math.isfinite(c) for c in intr.coeffs):
-        raise TdcrError(f"{what} intrinsics: coeffs must be 5 finite numbers, got {intr.coeffs!r}")
+        if not _is_finite(value) or (field in ("fx", "fy") and value <= 0):
+            kind = "finite and positive" if field in ("fx", "fy") else "finite"
+            raise TdcrError(f"{what} intrinsics: {field} must be {kind}, got {value!r}")
+    coeffs = intr.coeffs
+    if not isinstance(coeffs, tuple | list) or len(coeffs) != 5 or not all(map(_is_finite, coeffs)):
+        raise TdcrError(f"{what} intrinsics: coeffs must be 5 finite numbers, got {coeffs!r}")
+
+
+def _is_finite(value: object) -> bool:
+    return isinstance(value, int | float | np.number) and math.isfinite(value)
 
 
 class RealSenseBagWriter:
@@ -228,11 +238,15 @@ class RealSenseBagWriter:
     and a colour (RGB8) stream from one device, readable by pyrealsense2 playback and by open3d's
     RSBagReader. Deterministic: the same calls give the same bytes.
 
+    ``color=None`` writes a depth-only bag, as some real recordings are (open3d cannot read
+    those; pyrealsense2 and :func:`read_depth_frames` can).
+
     Frame numbers start at 1 (open3d's reader drops a colour frame numbered 0 as a repeat). The
     depth and colour of a pair share one timestamp, so librealsense's syncer pairs them. Both
     streams get identity extrinsics (the virtual cameras render depth and colour from one
     viewpoint); with equal intrinsics open3d's depth-to-colour alignment then changes nothing.
-    The file is written to a temporary name in the same folder and renamed by :meth:`close`.
+    The file is written to a temporary name in the same folder and renamed by :meth:`close`;
+    used as a context manager, an exception inside the block removes it instead.
     """
 
     def __init__(
@@ -241,15 +255,16 @@ class RealSenseBagWriter:
         *,
         serial: str,
         depth: StreamIntrinsics,
-        color: StreamIntrinsics,
+        color: StreamIntrinsics | None,
         depth_units: float = 0.0001,
         fps: int = 30,
         name: str = "Intel RealSense D405",
         compression: str = "lz4",
     ) -> None:
-        """path: the .bag to create; serial, name: the device's serial number and name;
-        depth_units: metres per depth unit (D405: 0.0001, D435: 0.001); fps: frames per second
-        recorded in the stream description; compression: "lz4" (as real recordings) or "none"."""
+        """path: the .bag to create; serial, name: the device's serial number and name; depth,
+        color: the streams' intrinsics (color None: no colour stream); depth_units: metres per
+        depth unit (D405: 0.0001, D435: 0.001); fps: frames per second, as recorded in the stream
+        description; compression: "lz4" (as real recordings) or "none"."""
         self.path = Path(path)
         if self.path.suffix != ".bag":
             raise TdcrError(f"{self.path}: a RealSense bag must end in .bag")
@@ -258,10 +273,9 @@ class RealSenseBagWriter:
         if not isinstance(name, str) or not name:
             raise TdcrError(f"name must be a non-empty string, got {name!r}")
         _check_intrinsics("depth", depth)
-        _check_intrinsics("color", color)
-        if not (isinstance(depth_units, float | int) and math.isfinite(depth_units)) or not (
-            0 < depth_units < 1
-        ):
+        if color is not None:
+            _check_intrinsics("color", color)
+        if not _is_finite(depth_units) or not 0 < depth_units < 1:
             raise TdcrError(f"depth_units must be in (0, 1) metres, got {depth_units!r}")
         if not isinstance(fps, int) or not 0 < fps <= 1000:
             raise TdcrError(f"fps must be a positive integer, got {fps!r}")
@@ -276,12 +290,16 @@ class RealSenseBagWriter:
         self._depth = _Stream(
             0, "/device_0/sensor_0/Depth_0", "mono16", 1, np.dtype(np.uint16), depth
         )
-        self._color = _Stream(1, "/device_0/sensor_1/Color_0", "rgb8", 3, np.dtype(np.uint8), color)
+        self._color = (
+            None
+            if color is None
+            else _Stream(1, "/device_0/sensor_1/Color_0", "rgb8", 3, np.dtype(np.uint8), color)
+        )
 
         self._connections: list[tuple[str, str]] = []  # (topic, type) by connection id
         self._conn_records: list[bytes] = []
         self._msg_prefix: list[bytes] = []  # start of each connection's message records
-        self._written_conns: set[int] = set()  # connections already announced in a chunk
+        self._announced: set[int] = set()  # connections whose record is already in a chunk
         self._chunk = bytearray()
         self._index: dict[int, bytearray] = {}  # connection -> (time, offset) entries
         self._chunk_times: list[int] = []  # [start_ns, end_ns] of the open chunk
@@ -300,7 +318,8 @@ class RealSenseBagWriter:
             self._file.write(_MAGIC + self._bag_header(0, 0, 0))
             self._write_description(serial, name, fps)
             self._depth_conn, self._depth_static = self._frame_template(self._depth)
-            self._color_conn, self._color_static = self._frame_template(self._color)
+            if self._color is not None:
+                self._color_conn, self._color_static = self._frame_template(self._color)
             # librealsense's writer appends the frame's depth units (float32) to each depth
             # image; its reader prefers them over the Depth_Units option when present.
             self._depth_tail = struct.pack("<f", self.depth_units)
@@ -346,10 +365,14 @@ class RealSenseBagWriter:
             _string("Name") + _string(name),
             _string("Serial Number") + _string(serial),
         )
-        sensors = {0: "Stereo Module", 1: "RGB Camera"}  # names librealsense classifies by
-        for index, sensor_name in sensors.items():
+        streams = [self._depth] + ([self._color] if self._color is not None else [])
+        # librealsense tells the sensors apart by these names.
+        sensor_names = ["Stereo Module", "RGB Camera"]
+        for stream in streams:
             self._static(
-                f"/device_0/sensor_{index}/info", kv, _string("Name") + _string(sensor_name)
+                f"/device_0/sensor_{stream.sensor}/info",
+                kv,
+                _string("Name") + _string(sensor_names[stream.sensor]),
             )
         option = "/device_0/sensor_0/option/Depth_Units"
         self._static(f"{option}/value", "std_msgs/Float32", struct.pack("<f", self.depth_units))
@@ -358,7 +381,7 @@ class RealSenseBagWriter:
             "std_msgs/String",
             _string("Number of meters represented by a single depth unit"),
         )
-        for stream in (self._depth, self._color):
+        for stream in streams:
             intr = stream.intrinsics
             self._static(
                 f"{stream.topic}/info",
@@ -401,10 +424,11 @@ class RealSenseBagWriter:
     ) -> None:
         """Append one message record to the open chunk and index it."""
         chunk = self._chunk
-        if conn not in self._written_conns:
-            # As rosbag does: a connection record precedes its first message in a chunk.
+        if conn not in self._announced:
+            # As rosbag does: a connection's record precedes its first message (so the chunks
+            # alone can be reindexed), and is repeated in the index section at the end.
             chunk += self._conn_records[conn]
-            self._written_conns.add(conn)
+            self._announced.add(conn)
         offset = len(chunk)
         chunk += self._msg_prefix[conn]
         chunk += struct.pack("<III", sec, nsec, sum(len(p) for p in parts))
@@ -426,15 +450,17 @@ class RealSenseBagWriter:
             return
         raw = self._chunk
         if self.compression == "lz4":
-            # librealsense's LZ4 reader (roslz4) accepts only independent 4 MB blocks with a
-            # content checksum and no stored content size.
-            data = self._lz4.compress(
-                raw,
+            # librealsense's LZ4 reader (rosbag's roslz4) refuses frames other than these:
+            # independent blocks, a content checksum, no stored content size; blocks of up to
+            # 4 MB. The streaming compressor keeps the 4 MB (the one-shot one shrinks it to fit
+            # small inputs); auto_flush compresses straight from the input, without a copy.
+            compressor = self._lz4.LZ4FrameCompressor(
                 block_size=self._lz4.BLOCKSIZE_MAX4MB,
                 block_linked=False,
                 content_checksum=True,
-                store_size=False,
+                auto_flush=True,
             )
+            data = compressor.begin() + compressor.compress(raw) + compressor.flush()
         else:
             data = raw
         position = self._file.tell()
@@ -470,7 +496,6 @@ class RealSenseBagWriter:
         self._chunk = bytearray()
         self._index = {}
         self._chunk_times = []
-        self._written_conns = set()
 
     @staticmethod
     def _bag_header(index_pos: int, conn_count: int, chunk_count: int) -> bytes:
@@ -485,30 +510,36 @@ class RealSenseBagWriter:
 
     # -- public API -----------------------------------------------------------------------------
 
-    def write(self, time_s: float, depth: np.ndarray, color: np.ndarray) -> int:
-        """Append one frame pair at time_s (seconds since the start of the recording, increasing);
-        depth: (H, W) uint16 in depth units, color: (H, W, 3) uint8 RGB. Returns the frame number."""
+    def write(self, time_s: float, depth: np.ndarray, color: np.ndarray | None = None) -> int:
+        """Append one frame pair at time_s (seconds since the start of the recording, >= 0,
+        increasing); depth: (H, W) uint16 in depth units, color: (H, W, 3) uint8 RGB (None
+        without a colour stream). Returns the frame number (1, 2, ...)."""
         if self._closed:
             raise TdcrError(f"{self.path}: write after close")
         depth_data = self._checked(self._depth, "depth", depth)
-        color_data = self._checked(self._color, "color", color)
+        if self._color is None:
+            if color is not None:
+                raise TdcrError(f"{self.path}: color given, but the bag has no colour stream")
+        else:
+            color_data = self._checked(self._color, "color", color)
         try:
             t_ns = round(float(time_s) * _NS)
         except (TypeError, ValueError, OverflowError):
             raise TdcrError(f"time_s must be a finite number of seconds, got {time_s!r}") from None
-        if not 0 <= t_ns < 2**32 * _NS:
-            raise TdcrError(f"time_s must be positive (seconds since the start), got {time_s!r}")
+        if not 0 <= t_ns < 2**32 * _NS - _FRAME_RECORD_OFFSET_NS:
+            raise TdcrError(f"time_s must be >= 0 s (since the recording's start), got {time_s!r}")
         if t_ns <= self._last_ns:
             raise TdcrError(f"time_s must increase: {time_s!r} s after {self._last_ns / _NS!r} s")
         self._last_ns = t_ns
         self._frame_number += 1
-        sec, nsec = divmod(t_ns, _NS)
         # std_msgs/Header: header.seq is the frame number, header.stamp the frame timestamp.
-        header = _ros_header(self._frame_number, sec, nsec)
+        header = _ros_header(self._frame_number, *divmod(t_ns, _NS))
+        sec, nsec = divmod(t_ns + _FRAME_RECORD_OFFSET_NS, _NS)
         self._append(
             self._depth_conn, sec, nsec, (header, self._depth_static, depth_data, self._depth_tail)
         )
-        self._append(self._color_conn, sec, nsec, (header, self._color_static, color_data))
+        if self._color is not None:
+            self._append(self._color_conn, sec, nsec, (header, self._color_static, color_data))
         if len(self._chunk) >= _CHUNK_BYTES:
             self._flush_chunk()
         return self._frame_number
@@ -541,6 +572,7 @@ class RealSenseBagWriter:
                 self._bag_header(index_pos, len(self._connections), len(self._chunk_infos))
             )
             self._file.close()
+            os.chmod(self._tmp, 0o644)  # mkstemp makes it private; a bag is a normal data file
             os.replace(self._tmp, self.path)
         except BaseException:
             self._discard()
@@ -565,3 +597,73 @@ class RealSenseBagWriter:
             self.close()
         else:
             self._discard()
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading
+
+
+def _float32_value(value: float) -> float:
+    """The decimal a float32 stands for (librealsense keeps units and intrinsics as float32):
+    the shortest decimal that rounds to the same float32, so 0.0001 reads back as 0.0001."""
+    return float(str(np.float32(value)))
+
+
+_READ_POLL_MS = 100  # how often the reader checks for the end of playback
+_READ_STALL_S = 30.0  # no frame for this long while playing: give up rather than hang
+
+
+def read_depth_frames(path: str | os.PathLike[str]) -> Iterator[DepthFrame]:
+    """Every depth frame of a bag via pyrealsense2 playback with set_real_time(False) (none
+    dropped; works with or without a colour stream), in order."""
+    path = Path(path)
+    if not path.is_file():
+        raise TdcrError(f"{path}: no such bag file")
+    rs = import_pyrealsense2()
+    pipe = rs.pipeline()
+    config = rs.config()
+    config.enable_device_from_file(str(path), repeat_playback=False)
+    config.enable_stream(rs.stream.depth)  # depth only: nothing waits to pair it with colour
+    try:
+        profile = pipe.start(config)
+    except RuntimeError as error:
+        raise TdcrError(f"{path}: not a readable RealSense bag with depth ({error})") from None
+    try:
+        playback = profile.get_device().as_playback()
+        # Non-real-time playback waits for the consumer instead of dropping frames.
+        playback.set_real_time(False)
+        intr = profile.get_stream(rs.stream.depth).as_video_stream_profile().get_intrinsics()
+        intrinsics = StreamIntrinsics(
+            width=intr.width,
+            height=intr.height,
+            fx=_float32_value(intr.fx),
+            fy=_float32_value(intr.fy),
+            ppx=_float32_value(intr.ppx),
+            ppy=_float32_value(intr.ppy),
+            coeffs=tuple(_float32_value(c) for c in intr.coeffs),
+        )
+        waited_s = 0.0
+        while True:
+            ok, frames = pipe.try_wait_for_frames(_READ_POLL_MS)
+            if not ok:
+                if playback.current_status() == rs.playback_status.stopped:
+                    return  # end of file, and the queue is drained
+                waited_s += _READ_POLL_MS / 1000
+                if waited_s > _READ_STALL_S:
+                    raise TdcrError(f"{path}: playback stalled (no frame for {waited_s:.0f} s)")
+                continue
+            waited_s = 0.0
+            frame = frames.get_depth_frame()
+            units = frame.get_units()
+            if not units > 0:
+                raise TdcrError(f"{path}: the bag records no depth units (Depth_Units option)")
+            yield DepthFrame(
+                frame_number=frame.get_frame_number(),
+                # librealsense reports milliseconds; the bag holds whole nanoseconds.
+                time_s=round(frame.get_timestamp() * 1e6) / _NS,
+                depth=np.asanyarray(frame.get_data()).copy(),  # the frame's buffer is recycled
+                depth_units=_float32_value(units),
+                intrinsics=intrinsics,
+            )
+    finally:
+        pipe.stop()

@@ -1,0 +1,101 @@
+"""The processed dataset: merged shards, the train/test split, and its files.
+
+The format (read by training and every later stage, and by people's own tools):
+
+* ``configurations.parquet``: config_id (int64), split ("train" | "test"), d1..dM (float64,
+  commanded tendon displacements, m);
+* ``points.parquet``: config_id (int64), capture_id (int64), x, y, z (float32, m, robot base
+  frame), sorted by config_id then capture_id;
+* ``dataset.json``: number of tendons, units, bounding box, the robot spec used, provenance.
+
+The three files are written into a temporary folder beside the destination and moved into
+place together, so a failure never leaves a partial dataset.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from tdcr_mdn.capture.protocol import displacement_columns
+from tdcr_mdn.errors import TdcrError
+
+FILES = ("configurations.parquet", "points.parquet", "dataset.json")
+
+
+def split_configurations(config_ids: np.ndarray, test_fraction: float, seed: int) -> np.ndarray:
+    """ "train" / "test" per configuration: a seeded permutation, the first round(fraction * N)
+    configurations for test (253 of 2,530 at the paper's 0.1)."""
+    n = len(config_ids)
+    n_test = round(test_fraction * n)
+    if n_test < 1 or n_test >= n:
+        raise TdcrError(
+            f"ingest.test_fraction: {test_fraction} of {n} configurations leaves "
+            "an empty train or test set"
+        )
+    order = np.random.default_rng([seed, 0x5EED]).permutation(n)
+    split = np.full(n, "train", dtype=object)
+    split[order[:n_test]] = "test"
+    return split
+
+
+def configurations_table(captures: pd.DataFrame, test_fraction: float, seed: int) -> pd.DataFrame:
+    """One row per configuration of captures.csv, with its split."""
+    n_tendons = sum(1 for c in captures.columns if c[:1] == "d" and c[1:].isdigit())
+    columns = displacement_columns(n_tendons)
+    table = captures.groupby("config_id", sort=True)[columns].first().reset_index()
+    spread = captures.groupby("config_id")[columns].agg(lambda v: v.max() - v.min()).max(axis=1)
+    if (spread > 1e-12).any():
+        config_id = int(spread.idxmax())
+        raise TdcrError(
+            f"captures.csv: the captures of config_id {config_id} disagree on its "
+            "target displacements"
+        )
+    table.insert(
+        1, "split", split_configurations(table["config_id"].to_numpy(), test_fraction, seed)
+    )
+    return table.astype({"config_id": np.int64, **{c: np.float64 for c in columns}})
+
+
+def write_dataset(
+    destination: str | Path,
+    configurations: pd.DataFrame,
+    points: pd.DataFrame,
+    metadata: dict[str, Any],
+) -> None:
+    """Write the three files into destination (a folder) atomically, replacing old ones."""
+    destination = Path(destination)
+    destination.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(dir=destination.parent, prefix=f".{destination.name}."))
+    try:
+        configurations.to_parquet(staging / "configurations.parquet", index=False)
+        points.to_parquet(staging / "points.parquet", index=False, compression="zstd")
+        (staging / "dataset.json").write_text(json.dumps(metadata, indent=1) + "\n")
+        os.chmod(staging, 0o755)
+        if destination.exists():
+            shutil.rmtree(destination)
+        os.replace(staging, destination)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+
+
+def read_dataset(folder: str | Path) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, Any]]:
+    """(configurations, points, metadata) of a dataset folder."""
+    folder = Path(folder)
+    for name in FILES:
+        if not (folder / name).is_file():
+            raise TdcrError(f"{folder / name}: not found (not a dataset folder?)")
+    metadata = json.loads((folder / "dataset.json").read_text())
+    return (
+        pd.read_parquet(folder / "configurations.parquet"),
+        pd.read_parquet(folder / "points.parquet"),
+        metadata,
+    )

@@ -1,0 +1,86 @@
+# Ingestion: one job per shard (bags -> cropped points per capture), then one merge job that
+# writes the dataset (configurations, points, metadata), then Fig. 3 of the paper.
+
+
+rule ingest_shard:
+    """A shard's bags to points: deproject, robot frame, crop, per capture."""
+    input:
+        captures=f"{RAW_DIR}/captures.csv",
+        cameras=f"{RAW_DIR}/cameras.yaml",
+        checked="results/raw_summary.json",
+    output:
+        points="results/ingest/shard{shard}.parquet",
+        stats="results/ingest/shard{shard}.json",
+    params:
+        ingest=config["ingest"],
+    wildcard_constraints:
+        shard=r"\d+",
+    log:
+        "results/logs/ingest_shard/shard{shard}.log",
+    benchmark:
+        "results/benchmarks/rules/ingest_shard/shard{shard}.tsv"
+    threads: 1
+    resources:
+        mem_mb=3000,
+        runtime=30,
+    conda:
+        ENV
+    script:
+        "../../scripts/ingest_shard.py"
+
+
+rule build_dataset:
+    """Merge the shards, split train/test, write the dataset files."""
+    input:
+        robot=ROBOT_SPEC,
+        captures=f"{RAW_DIR}/captures.csv",
+        points=expand("results/ingest/shard{shard}.parquet", shard=INGEST_SHARDS),
+        stats=expand("results/ingest/shard{shard}.json", shard=INGEST_SHARDS),
+    output:
+        configurations="results/dataset/configurations.parquet",
+        points="results/dataset/points.parquet",
+        metadata="results/dataset/dataset.json",
+    params:
+        ingest=config["ingest"],
+        seed=config["seed"],
+    log:
+        "results/logs/build_dataset.log",
+    benchmark:
+        "results/benchmarks/rules/build_dataset.tsv"
+    resources:
+        mem_mb=8000,
+        runtime=30,
+    conda:
+        ENV
+    script:
+        "../../scripts/build_dataset.py"
+
+
+rule dataset_figures:
+    """Fig. 3 (one capture beside all captures of a configuration) and the dataset's spread."""
+    input:
+        configurations="results/dataset/configurations.parquet",
+        points="results/dataset/points.parquet",
+        metadata="results/dataset/dataset.json",
+    output:
+        fig3="results/figures/fig3_point_clouds.png",
+        spread="results/figures/dataset_spread.png",
+        summary="results/figures/dataset_spread.json",
+    params:
+        seed=config["seed"],
+    log:
+        "results/logs/dataset_figures.log",
+    benchmark:
+        "results/benchmarks/rules/dataset_figures.tsv"
+    resources:
+        mem_mb=8000,
+    conda:
+        ENV
+    script:
+        "../../scripts/dataset_figures.py"
+
+
+rule dataset:
+    input:
+        rules.build_dataset.output,
+        rules.dataset_figures.output,
