@@ -4,6 +4,7 @@
 #   snakemake --cores all --configfile config/small.yaml   # small, seconds
 #   snakemake --cores all raw                              # up to the raw recordings
 #   snakemake --cores all dataset                          # up to the processed dataset
+#   snakemake --cores all models                           # the MDN sweep, K chosen, Figs. 4-5
 #   snakemake --cores all benchmarks                       # speed benchmarks (not in `all`)
 #
 # One rule file per stage under workflow/rules/; common.smk validates the config first.
@@ -20,6 +21,7 @@ include: "workflow/rules/robot.smk"
 include: "workflow/rules/simulate.smk"
 include: "workflow/rules/raw.smk"
 include: "workflow/rules/ingest.smk"
+include: "workflow/rules/train.smk"
 include: "workflow/rules/benchmarks.smk"
 
 
@@ -29,3 +31,4 @@ rule all:
         rules.robot_model.output,
         rules.raw.input,
         rules.dataset.input,
+        rules.models.input,

@@ -39,5 +39,22 @@ ingest:
   voxel_size: null
   test_fraction: 0.1                                       # 2,563 -> 2,307 train / 256 test
 
+# The mixture density network, swept over K (any other setting given as a list is swept too)
+train:
+  components: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]
+  hidden: 128
+  depth: 3
+  learning_rate: 0.001
+  points_per_configuration: 256
+  batch_configurations: 64
+  epochs: 150
+  patience: 20
+  validation_fraction: 0.1
+  collapse_threshold: 0.01
+
+mlflow:
+  tracking_uri: null          # sqlite:///results/mlflow.db; or a server, or MLFLOW_TRACKING_URI
+  experiment: tdcr-mdn-reproduction
+
 benchmarks:
   cosserat: {samples: 10000, warmup: 200, path_step: 0.0005}

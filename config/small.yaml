@@ -22,5 +22,16 @@ ingest:
   crop: {min: [-0.2, -0.2, 0.003], max: [0.2, 0.2, 0.23]}
   test_fraction: 0.2
 
+train:
+  components: [1, 2, 3]
+  hidden: 32
+  depth: 2
+  points_per_configuration: 64
+  batch_configurations: 8
+  epochs: 4
+  patience: 3
+  validation_fraction: 0.2
+  fig5_samples: 2000
+
 benchmarks:
   cosserat: {samples: 300, warmup: 20, path_step: 0.0005}

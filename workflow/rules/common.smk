@@ -6,6 +6,7 @@ from snakemake.exceptions import WorkflowError
 from snakemake.utils import min_version
 
 from tdcr_mdn.capture.simulate import settings_from_config
+from tdcr_mdn.mdn.sweep import components_list, expand_sweep
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.robot import CosseratRod, load_robot_spec
 from tdcr_mdn.schema import load_schema, validate
@@ -62,3 +63,11 @@ def _recorded_shards():
 # the shards to ingest: the simulated ones, or those a recorded captures.csv names
 INGEST_SHARDS = SHARDS if SIMULATE else _recorded_shards()
 ENV = "../envs/tdcr-mdn.yaml"  # conda env of every rule (relative to workflow/rules/)
+
+
+# the training sweep: {combination: settings}, and the K of each
+try:
+    SWEEP = expand_sweep(config["train"])
+    COMPONENTS = components_list(config["train"])
+except TdcrError as error:
+    raise WorkflowError(str(error)) from None

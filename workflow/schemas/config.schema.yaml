@@ -213,6 +213,82 @@ properties:
         exclusiveMaximum: 1
         default: 0.1
         description: share of configurations held out for test (the paper's 253 of 2,530)
+  train:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: the mixture density network and its sweep (src/tdcr_mdn/mdn/)
+    properties:
+      components:
+        description: the K of the sweep, one job each
+        anyOf:
+          - {type: integer, minimum: 1}
+          - {type: array, minItems: 1, items: {type: integer, minimum: 1}}
+        default: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]
+      hidden:
+        description: width of the trunk (a list sweeps it)
+        anyOf:
+          - {type: integer, minimum: 1}
+          - {type: array, minItems: 1, items: {type: integer, minimum: 1}}
+        default: 128
+      depth:
+        description: trunk layers (a list sweeps it)
+        anyOf:
+          - {type: integer, minimum: 1}
+          - {type: array, minItems: 1, items: {type: integer, minimum: 1}}
+        default: 3
+      learning_rate:
+        description: Adam's step size (a list sweeps it)
+        anyOf:
+          - {type: number, exclusiveMinimum: 0}
+          - {type: array, minItems: 1, items: {type: number, exclusiveMinimum: 0}}
+        default: 0.001
+      points_per_configuration:
+        description: points sampled per configuration and step (a list sweeps it)
+        anyOf:
+          - {type: integer, minimum: 1}
+          - {type: array, minItems: 1, items: {type: integer, minimum: 1}}
+        default: 256
+      batch_configurations:
+        description: configurations per minibatch (a list sweeps it)
+        anyOf:
+          - {type: integer, minimum: 1}
+          - {type: array, minItems: 1, items: {type: integer, minimum: 1}}
+        default: 64
+      epochs:
+        description: passes over the training configurations at most (a list sweeps it)
+        anyOf:
+          - {type: integer, minimum: 1}
+          - {type: array, minItems: 1, items: {type: integer, minimum: 1}}
+        default: 150
+      patience:
+        description: epochs without validation gain before stopping (a list sweeps it)
+        anyOf:
+          - {type: integer, minimum: 1}
+          - {type: array, minItems: 1, items: {type: integer, minimum: 1}}
+        default: 20
+      validation_fraction:
+        description: share of the training configurations held out for early stopping (a list sweeps it)
+        anyOf:
+          - {type: number, exclusiveMinimum: 0}
+          - {type: array, minItems: 1, items: {type: number, exclusiveMinimum: 0}}
+        default: 0.1
+      collapse_threshold:
+        type: number
+        exclusiveMinimum: 0
+        default: 0.01
+        description: a component is collapsed when its weight stays below this on every test configuration
+      fig5_samples: {type: integer, minimum: 1, default: 20000}
+  mlflow:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      tracking_uri:
+        type: [string, "null"]
+        default: null
+        description: null = sqlite:///results/mlflow.db; MLFLOW_TRACKING_URI overrides it
+      experiment: {type: string, default: tdcr-mdn-reproduction}
   benchmarks:
     type: object
     additionalProperties: false

@@ -1,0 +1,278 @@
+"""Training, evaluation and model folders of the mixture density network.
+
+Training minimises the mean NLL per point with Adam over minibatches of configurations, a fixed
+number of points sampled from each configuration's cloud; a validation split carved from the
+training configurations (never the test set) decides early stopping, and the best epoch's
+weights are kept. Every NLL reported is in nats per point with points in metres.
+
+A model folder is self-contained: ``model.pt`` (weights) and ``model.json`` (architecture,
+normalisation, tendon count and limits, training settings and history).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from tdcr_mdn.errors import TdcrError
+from tdcr_mdn.mdn.data import (
+    ConfigurationPoints,
+    Normalisation,
+    fit_normalisation,
+    validation_split,
+)
+from tdcr_mdn.mdn.model import MixtureDensityNetwork, covariances, mixture_log_density
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Hyperparameters (the config's ``train`` section; each may be swept)."""
+
+    components: int = 5
+    hidden: int = 128
+    depth: int = 3
+    learning_rate: float = 1e-3
+    points_per_configuration: int = 256
+    batch_configurations: int = 64
+    epochs: int = 200
+    patience: int = 25
+    validation_fraction: float = 0.1
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.components < 1:
+            raise TdcrError(f"components: {self.components} must be >= 1")
+        for name in ("hidden", "depth", "points_per_configuration", "batch_configurations",
+                     "epochs"):
+            if getattr(self, name) < 1:
+                raise TdcrError(f"{name}: {getattr(self, name)} must be >= 1")
+
+
+@dataclass
+class TrainedModel:
+    """A network with the normalisation it was trained with."""
+
+    network: MixtureDensityNetwork
+    normalisation: Normalisation
+    settings: TrainSettings
+    history: dict[str, Any]
+
+    @property
+    def n_tendons(self) -> int:
+        return self.normalisation.limits.shape[0]
+
+    def _inputs(self, displacements: np.ndarray) -> torch.Tensor:
+        d = np.atleast_2d(np.asarray(displacements, dtype=np.float64))
+        if d.shape[1] != self.n_tendons:
+            raise TdcrError(f"the model takes {self.n_tendons} displacements, got {d.shape[1]}")
+        return torch.as_tensor(self.normalisation.inputs(d), dtype=torch.float32)
+
+    @torch.no_grad()
+    def gmm(self, displacements: np.ndarray) -> dict[str, np.ndarray]:
+        """Mixture parameters in metres for (B, M) displacements: weights (B, K), means
+        (B, K, 3), covariances (B, K, 3, 3)."""
+        self.network.eval()
+        log_w, means, u = self.network(self._inputs(displacements))
+        scale = torch.as_tensor(self.normalisation.scale, dtype=torch.float64)
+        centre = torch.as_tensor(self.normalisation.centre, dtype=torch.float64)
+        cov = covariances(u.double()) * scale[:, None] * scale[None, :]
+        return {
+            "weights": log_w.double().exp().numpy(),
+            "means": (means.double() * scale + centre).numpy(),
+            "covariances": cov.numpy(),
+        }
+
+    @torch.no_grad()
+    def log_density(self, displacements: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """log p(x | d) in nats for points in metres: (B, P) for displacements (B, M) and
+        points (B, P, 3)."""
+        self.network.eval()
+        p = torch.as_tensor(self.normalisation.points(points), dtype=torch.float32)
+        log_w, means, u = self.network(self._inputs(displacements))
+        return (mixture_log_density(p, log_w, means, u).double()
+                - self.normalisation.log_jacobian).numpy()
+
+    @torch.no_grad()
+    def sample(self, displacements: np.ndarray, count: int, rng: np.random.Generator
+               ) -> np.ndarray:
+        """(count, 3) points in metres drawn from the mixture at one configuration."""
+        g = self.gmm(np.atleast_2d(displacements))
+        w, mu, cov = g["weights"][0], g["means"][0], g["covariances"][0]
+        picks = rng.choice(len(w), size=count, p=w / w.sum())
+        out = np.empty((count, 3))
+        for k in np.unique(picks):
+            chosen = picks == k
+            out[chosen] = rng.multivariate_normal(mu[k], cov[k], size=int(chosen.sum()))
+        return out
+
+
+def _batch_nll(network, inputs, points, log_jacobian) -> torch.Tensor:
+    log_w, means, u = network(inputs)
+    return -(mixture_log_density(points, log_w, means, u).mean()) + log_jacobian
+
+
+def dataset_nll(model: TrainedModel, data: ConfigurationPoints, chunk: int = 200_000
+                ) -> tuple[float, int]:
+    """Mean NLL per point (nats, metres) over every point of every configuration, and the
+    number of points."""
+    model.network.eval()
+    total, n = 0.0, 0
+    inputs = torch.as_tensor(model.normalisation.inputs(data.displacements), dtype=torch.float32)
+    with torch.no_grad():
+        log_w, means, u = model.network(inputs)
+        for c in range(len(data)):
+            start, count = int(data.start[c]), int(data.count[c])
+            for offset in range(0, count, chunk):
+                block = data.points[start + offset:start + min(count, offset + chunk)]
+                p = torch.as_tensor(model.normalisation.points(block), dtype=torch.float32)
+                logp = mixture_log_density(p[None], log_w[c:c + 1], means[c:c + 1], u[c:c + 1])
+                total += float(logp.double().sum())
+                n += len(block)
+    return -total / n + model.normalisation.log_jacobian, n
+
+
+def train(data: ConfigurationPoints, limits: np.ndarray, settings: TrainSettings,
+          on_epoch: Callable[[int, float, float], None] | None = None,
+          log: logging.Logger | None = None, threads: int = 1) -> TrainedModel:
+    """Train on the configurations of ``data`` (the dataset's train split)."""
+    log = log or logging.getLogger(__name__)
+    torch.manual_seed(settings.seed)
+    torch.set_num_threads(max(1, threads))
+    rng = np.random.default_rng([settings.seed, 0x7A1])
+    train_rows, val_rows = validation_split(len(data), settings.validation_fraction,
+                                            settings.seed)
+    training, validation = data.subset(train_rows), data.subset(val_rows)
+    normalisation = fit_normalisation(training, limits)
+    network = MixtureDensityNetwork(normalisation.limits.shape[0], settings.components,
+                                    settings.hidden, settings.depth)
+    optimiser = torch.optim.Adam(network.parameters(), lr=settings.learning_rate)
+    model = TrainedModel(network, normalisation, settings, {})
+    train_inputs = torch.as_tensor(normalisation.inputs(training.displacements),
+                                   dtype=torch.float32)
+    # a fixed validation sample, so that epochs are compared on the same points
+    val_inputs = torch.as_tensor(normalisation.inputs(validation.displacements),
+                                 dtype=torch.float32)
+    val_points = torch.as_tensor(normalisation.points(validation.sample(
+        np.arange(len(validation)), settings.points_per_configuration,
+        np.random.default_rng([settings.seed, 0x7A2]))), dtype=torch.float32)
+    jacobian = normalisation.log_jacobian
+    history: dict[str, list[float]] = {"train_nll": [], "val_nll": [], "epoch_seconds": []}
+    best = (np.inf, -1, None)
+    began = time.perf_counter()
+    for epoch in range(settings.epochs):
+        started = time.perf_counter()
+        network.train()
+        order = rng.permutation(len(training))
+        losses, weights = [], []
+        for first in range(0, len(order), settings.batch_configurations):
+            rows = order[first:first + settings.batch_configurations]
+            points = torch.as_tensor(normalisation.points(training.sample(
+                rows, settings.points_per_configuration, rng)), dtype=torch.float32)
+            loss = _batch_nll(network, train_inputs[rows], points, jacobian)
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+            losses.append(float(loss.detach()))
+            weights.append(len(rows))
+        network.eval()
+        with torch.no_grad():
+            val = float(_batch_nll(network, val_inputs, val_points, jacobian))
+        train_nll = float(np.average(losses, weights=weights))
+        history["train_nll"].append(train_nll)
+        history["val_nll"].append(val)
+        history["epoch_seconds"].append(time.perf_counter() - started)
+        if on_epoch is not None:
+            on_epoch(epoch, train_nll, val)
+        if val < best[0]:
+            best = (val, epoch, {k: v.clone() for k, v in network.state_dict().items()})
+        if epoch % 10 == 0 or epoch == settings.epochs - 1:
+            log.info("K=%d epoch %d: train NLL %.4f, validation NLL %.4f (best %.4f at %d)",
+                     settings.components, epoch, train_nll, val, best[0], best[1])
+        if epoch - best[1] >= settings.patience:
+            log.info("early stop at epoch %d: no validation gain for %d epochs", epoch,
+                     settings.patience)
+            break
+    network.load_state_dict(best[2])
+    history.update(best_epoch=best[1], best_val_nll=best[0],
+                   train_seconds=time.perf_counter() - began,
+                   train_configurations=len(training), val_configurations=len(validation))
+    model.history = history
+    return model
+
+
+def weight_statistics(model: TrainedModel, displacements: np.ndarray, threshold: float
+                      ) -> dict[str, Any]:
+    """Mode collapse (Sec. 4): component k is collapsed when its weight stays below threshold
+    at every one of the given configurations."""
+    weights = model.gmm(displacements)["weights"]
+    peak = weights.max(axis=0)
+    collapsed = peak < threshold
+    return {
+        "threshold": threshold,
+        "collapsed": int(collapsed.sum()),
+        "collapsed_components": np.flatnonzero(collapsed).tolist(),
+        "weight_min": weights.min(axis=0).tolist(),
+        "weight_mean": weights.mean(axis=0).tolist(),
+        "weight_max": peak.tolist(),
+    }
+
+
+def save_model(model: TrainedModel, folder: str | Path) -> None:
+    """Write the model folder atomically (weights + model.json)."""
+    folder = Path(folder)
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}."))
+    try:
+        torch.save(model.network.state_dict(), staging / "model.pt")
+        meta = {
+            "format": "tdcr-mdn model 1",
+            "n_tendons": model.n_tendons,
+            "components": model.settings.components,
+            "architecture": {"hidden": model.settings.hidden, "depth": model.settings.depth},
+            "normalisation": model.normalisation.to_json(),
+            "settings": asdict(model.settings),
+            "history": model.history,
+            "units": {"displacements": "m", "points": "m", "nll": "nats per point"},
+        }
+        (staging / "model.json").write_text(json.dumps(meta, indent=1) + "\n")
+        os.chmod(staging, 0o755)
+        if folder.exists():
+            shutil.rmtree(folder)
+        os.replace(staging, folder)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+
+
+def load_model(folder: str | Path) -> TrainedModel:
+    """Load a model folder written by :func:`save_model`."""
+    folder = Path(folder)
+    if not (folder / "model.json").is_file() or not (folder / "model.pt").is_file():
+        raise TdcrError(f"{folder}: not a model folder (model.json and model.pt expected)")
+    meta = json.loads((folder / "model.json").read_text())
+    if meta.get("format") != "tdcr-mdn model 1":
+        raise TdcrError(f"{folder}/model.json: unknown format {meta.get('format')!r}")
+    settings = TrainSettings(**meta["settings"])
+    network = MixtureDensityNetwork(meta["n_tendons"], settings.components, settings.hidden,
+                                    settings.depth)
+    network.load_state_dict(torch.load(folder / "model.pt", weights_only=True))
+    network.eval()
+    return TrainedModel(network, Normalisation.from_json(meta["normalisation"]), settings,
+                        meta.get("history", {}))
+
+
+def check_tendons(model: TrainedModel, n_tendons: int, source: str) -> None:
+    if model.n_tendons != n_tendons:
+        raise TdcrError(f"the model takes {model.n_tendons} tendons but {source} has "
+                        f"{n_tendons}")
