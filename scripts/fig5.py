@@ -13,8 +13,9 @@ with job_log(snakemake) as log:
     model = load_model(os.path.dirname(snakemake.input.model))
     test, metadata = load_split(os.path.dirname(snakemake.input.metadata), "test")
     check_tendons(model, metadata["n_tendons"], snakemake.input.metadata)
-    shown = plot_fig5(model, test, snakemake.output.figure, snakemake.params.samples,
-                      snakemake.params.seed)
+    shown = plot_fig5(
+        model, test, snakemake.output.figure, snakemake.params.samples, snakemake.params.seed
+    )
     log.info("Fig. 5 at test configurations %s", shown)
     parent = json.loads(open(snakemake.input.parent).read())
     tracker = Tracker(parent["tracking_uri"], parent["experiment"])

@@ -9,11 +9,18 @@ from tdcr_mdn.workflow import job_log
 with job_log(snakemake) as log:
     section = snakemake.params.mlflow
     uri = tracking_uri(section["tracking_uri"])
-    tracker = Tracker(uri, section["experiment"],
-                      artifact_root=Path("results/mlflow-artifacts").resolve())
+    tracker = Tracker(
+        uri, section["experiment"], artifact_root=Path("results/mlflow-artifacts").resolve()
+    )
     run_id = tracker.start_run("sweep", tags={"tdcr_mdn.kind": "sweep"})
     tracker.log_params(run_id, {f"train.{k}": v for k, v in snakemake.params.train.items()})
     log.info("tracking %s, experiment %s, parent run %s", uri, tracker.experiment_id, run_id)
-    write_json(snakemake.output.parent, {"tracking_uri": uri, "experiment": section["experiment"],
-                                         "experiment_id": tracker.experiment_id,
-                                         "parent_run_id": run_id})
+    write_json(
+        snakemake.output.parent,
+        {
+            "tracking_uri": uri,
+            "experiment": section["experiment"],
+            "experiment_id": tracker.experiment_id,
+            "parent_run_id": run_id,
+        },
+    )

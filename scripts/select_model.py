@@ -13,30 +13,51 @@ from tdcr_mdn.workflow import job_log
 with job_log(snakemake) as log:
     results = [json.loads(open(p).read()) for p in snakemake.input.metrics]
     selection = choose_model(results)
-    chosen = os.path.dirname(snakemake.input.metrics[results.index(next(
-        r for r in results if r["combination"] == selection["combination"]
-        and r["components"] == selection["components"]))])
+    chosen = os.path.dirname(
+        snakemake.input.metrics[
+            results.index(
+                next(
+                    r
+                    for r in results
+                    if r["combination"] == selection["combination"]
+                    and r["components"] == selection["components"]
+                )
+            )
+        ]
+    )
     out = os.path.dirname(snakemake.output.model)
     os.makedirs(out, exist_ok=True)
     for name in ("model.pt", "model.json"):
         shutil.copyfile(os.path.join(chosen, name), os.path.join(out, f".{name}.tmp"))
         os.replace(os.path.join(out, f".{name}.tmp"), os.path.join(out, name))
     selection["model_folder"] = chosen
-    selection["per_model"] = [{k: r[k] for k in ("combination", "components", "test_nll",
-                                                 "best_val_nll", "train_seconds")}
-                              | {"collapsed": r["collapse"]["collapsed"]} for r in results]
+    selection["per_model"] = [
+        {
+            k: r[k]
+            for k in ("combination", "components", "test_nll", "best_val_nll", "train_seconds")
+        }
+        | {"collapsed": r["collapse"]["collapsed"]}
+        for r in results
+    ]
     plot_fig4(results, selection, snakemake.output.fig4)
     write_json(snakemake.output.selection, selection)
-    log.info("chosen: %s K=%d (%s)", selection["combination"], selection["components"],
-             selection["reason"])
+    log.info(
+        "chosen: %s K=%d (%s)",
+        selection["combination"],
+        selection["components"],
+        selection["reason"],
+    )
     parent = json.loads(open(snakemake.input.parent).read())
     tracker = Tracker(parent["tracking_uri"], parent["experiment"])
     run_id = parent["parent_run_id"]
-    tracker.log_metrics(run_id, {"chosen_components": selection["components"],
-                                 "chosen_test_nll": selection["test_nll"]})
+    tracker.log_metrics(
+        run_id,
+        {"chosen_components": selection["components"], "chosen_test_nll": selection["test_nll"]},
+    )
     for r in results:
-        tracker.log_metrics(run_id, {f"test_nll_{r['combination']}": r["test_nll"]},
-                            step=r["components"])
+        tracker.log_metrics(
+            run_id, {f"test_nll_{r['combination']}": r["test_nll"]}, step=r["components"]
+        )
     tracker.set_tag(run_id, "chosen", f"{selection['combination']} K={selection['components']}")
     tracker.log_artifact(run_id, snakemake.output.fig4, "figures")
     tracker.log_artifact(run_id, snakemake.output.selection)

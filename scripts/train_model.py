@@ -14,27 +14,30 @@ with job_log(snakemake) as log:
     parent = json.loads(open(snakemake.input.parent).read())
     k = int(snakemake.wildcards.k)
     combo = snakemake.wildcards.combo
-    settings = TrainSettings(components=k, seed=snakemake.params.seed,
-                             **snakemake.params.settings)
+    settings = TrainSettings(components=k, seed=snakemake.params.seed, **snakemake.params.settings)
     folder = os.path.dirname(snakemake.input.metadata)
     data, metadata = load_split(folder, "train")
     test, _ = load_split(folder, "test")
     tracker = Tracker(parent["tracking_uri"], parent["experiment"])
-    run_id = tracker.start_run(f"{combo} K={k}", parent_run_id=parent["parent_run_id"],
-                               tags={"tdcr_mdn.kind": "train", "combination": combo})
-    tracker.log_params(run_id, {**settings.__dict__, "combination": combo,
-                                "train_configurations": len(data)})
+    run_id = tracker.start_run(
+        f"{combo} K={k}",
+        parent_run_id=parent["parent_run_id"],
+        tags={"tdcr_mdn.kind": "train", "combination": combo},
+    )
+    tracker.log_params(
+        run_id, {**settings.__dict__, "combination": combo, "train_configurations": len(data)}
+    )
 
     def on_epoch(epoch, train_nll, val_nll):
         tracker.log_metrics(run_id, {"train_nll": train_nll, "val_nll": val_nll}, step=epoch)
 
     try:
-        model = train(data, robot_limits(metadata), settings, on_epoch, log,
-                      threads=snakemake.threads)
+        model = train(
+            data, robot_limits(metadata), settings, on_epoch, log, threads=snakemake.threads
+        )
         started = time.perf_counter()
         test_nll, test_points = dataset_nll(model, test)
-        collapse = weight_statistics(model, test.displacements,
-                                     snakemake.params.collapse_threshold)
+        collapse = weight_statistics(model, test.displacements, snakemake.params.collapse_threshold)
         save_model(model, os.path.dirname(snakemake.output.model))
         metrics = {
             "combination": combo,
@@ -51,15 +54,21 @@ with job_log(snakemake) as log:
             "mlflow_run_id": run_id,
         }
         write_json(snakemake.output.metrics, metrics)
-        tracker.log_metrics(run_id, {"test_nll": test_nll, "best_val_nll": metrics["best_val_nll"],
-                                     "collapsed_components": collapse["collapsed"],
-                                     "min_peak_weight": min(collapse["weight_max"]),
-                                     "train_seconds": metrics["train_seconds"]})
+        tracker.log_metrics(
+            run_id,
+            {
+                "test_nll": test_nll,
+                "best_val_nll": metrics["best_val_nll"],
+                "collapsed_components": collapse["collapsed"],
+                "min_peak_weight": min(collapse["weight_max"]),
+                "train_seconds": metrics["train_seconds"],
+            },
+        )
         for name in ("model.json", "model.pt", "metrics.json"):
-            tracker.log_artifact(run_id, os.path.join(os.path.dirname(snakemake.output.model),
-                                                      name), "model")
-        log.info("K=%d: test NLL %.4f nats/point, %d collapsed", k, test_nll,
-                 collapse["collapsed"])
+            tracker.log_artifact(
+                run_id, os.path.join(os.path.dirname(snakemake.output.model), name), "model"
+            )
+        log.info("K=%d: test NLL %.4f nats/point, %d collapsed", k, test_nll, collapse["collapsed"])
         tracker.finish(run_id)
     except BaseException:
         tracker.finish(run_id, "FAILED")

@@ -13,6 +13,7 @@ import pandas as pd
 import pytest
 import yaml
 from conftest import REPO
+from mlflow.tracking import MlflowClient
 
 from tdcr_mdn.capture.bag import read_depth_frames
 
@@ -81,8 +82,30 @@ def test_small_config_end_to_end(tmp_path):
     assert np.all((xyz >= box["min"]) & (xyz <= box["max"]))
     assert metadata["provenance"]["frames"] == 4 * 38 and metadata["n_tendons"] == 4
     assert metadata["provenance"]["points"] == len(points)
-    for figure in ("fig3_point_clouds.png", "dataset_spread.png"):
+    for figure in (
+        "fig3_point_clouds.png",
+        "dataset_spread.png",
+        "fig4_nll_vs_components.png",
+        "fig5_gmm_samples.png",
+    ):
         assert (results / "figures" / figure).stat().st_size > 20_000
+    # the sweep: K = 1..3 trained (two jobs at a time on one SQLite store), K chosen
+    selection = json.loads((results / "models" / "selection.json").read_text())
+    assert {m["components"] for m in selection["per_model"]} == {1, 2, 3}
+    assert selection["components"] in {1, 2, 3} and "lowest test NLL" in selection["reason"]
+    assert (results / "models" / "chosen" / "model.pt").is_file()
+    client = MlflowClient(tracking_uri=f"sqlite:///{results / 'mlflow.db'}")
+    experiment = client.get_experiment_by_name("tdcr-mdn-reproduction")
+    runs = client.search_runs([experiment.experiment_id])
+    parents = [r for r in runs if r.info.run_name == "sweep"]
+    children = [r for r in runs if r.data.tags.get("mlflow.parentRunId")]
+    assert len(parents) == 1 and len(children) == 3
+    assert all(c.data.tags["mlflow.parentRunId"] == parents[0].info.run_id for c in children)
+    assert all(c.info.status == "FINISHED" and "test_nll" in c.data.metrics for c in children)
+    history = client.get_metric_history(children[0].info.run_id, "val_nll")
+    assert len(history) >= 2 and sorted(h.step for h in history) == list(range(len(history)))
+    assert {a.path for a in client.list_artifacts(parents[0].info.run_id)} >= {"figures"}
+    assert [a.path for a in client.list_artifacts(children[0].info.run_id, "model")]
     # a second run has nothing to do
     again = snakemake(tmp_path, "all", "benchmarks", "-n", "--configfile", SMALL)
     assert "Nothing to be done" in again.stdout + again.stderr

@@ -69,6 +69,82 @@ def _bag_to_points(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    from tdcr_mdn.mdn.data import load_split, robot_limits
+    from tdcr_mdn.mdn.train import TrainSettings, save_model, train
+
+    overrides = {
+        k: v
+        for k, v in {
+            "epochs": args.epochs,
+            "hidden": args.hidden,
+            "depth": args.depth,
+            "learning_rate": args.learning_rate,
+            "patience": args.patience,
+            "points_per_configuration": args.points_per_configuration,
+            "batch_configurations": args.batch_configurations,
+        }.items()
+        if v is not None
+    }
+    settings = TrainSettings(components=args.components, seed=args.seed, **overrides)
+    data, metadata = load_split(args.dataset, "train")
+    model = train(data, robot_limits(metadata), settings, threads=args.threads)
+    save_model(model, args.out)
+    json.dump(
+        {
+            "model": args.out,
+            "components": settings.components,
+            "best_val_nll": model.history["best_val_nll"],
+            "best_epoch": model.history["best_epoch"],
+            "train_seconds": model.history["train_seconds"],
+        },
+        sys.stdout,
+        indent=1,
+    )
+    sys.stdout.write("\n")
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from tdcr_mdn.mdn.data import load_split
+    from tdcr_mdn.mdn.train import check_tendons, dataset_nll, load_model
+
+    model = load_model(args.model)
+    data, metadata = load_split(args.dataset, args.split)
+    check_tendons(model, metadata["n_tendons"], f"{args.dataset}/dataset.json")
+    nll, points = dataset_nll(model, data)
+    json.dump(
+        {
+            "nll": nll,
+            "points": points,
+            "configurations": len(data),
+            "split": args.split,
+            "units": "nats per point, metres",
+        },
+        sys.stdout,
+        indent=1,
+    )
+    sys.stdout.write("\n")
+    return 0
+
+
+def _gmm(args: argparse.Namespace) -> int:
+    from tdcr_mdn.mdn.train import load_model
+
+    g = load_model(args.model).gmm([args.displacements])
+    json.dump(
+        {
+            "weights": g["weights"][0].tolist(),
+            "means": g["means"][0].tolist(),
+            "covariances": g["covariances"][0].tolist(),
+        },
+        sys.stdout,
+        indent=1,
+    )
+    sys.stdout.write("\n")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tdcr-mdn",
@@ -130,6 +206,37 @@ def build_parser() -> argparse.ArgumentParser:
     bag.add_argument("out", metavar="OUT.ply", help="where to write the points")
     bag.add_argument("--frame", type=int, metavar="N", help="only the frame numbered N")
     bag.set_defaults(handler=_bag_to_points)
+
+    tr = commands.add_parser(
+        "train",
+        help="train a mixture density network on a dataset",
+        description="Train on the train split of a dataset in the "
+        "processed format (docs/dataset.md); writes a model folder.",
+    )
+    tr.add_argument("--dataset", required=True, metavar="DIR")
+    tr.add_argument("--components", required=True, type=int, metavar="K")
+    tr.add_argument("--out", required=True, metavar="MODEL_DIR")
+    tr.add_argument("--epochs", type=int)
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--hidden", type=int)
+    tr.add_argument("--depth", type=int)
+    tr.add_argument("--learning-rate", type=float)
+    tr.add_argument("--patience", type=int)
+    tr.add_argument("--points-per-configuration", type=int)
+    tr.add_argument("--batch-configurations", type=int)
+    tr.add_argument("--threads", type=int, default=1)
+    tr.set_defaults(handler=_train)
+
+    ev = commands.add_parser("evaluate", help="mean NLL per point of a model on a dataset (JSON)")
+    ev.add_argument("--model", required=True, metavar="MODEL_DIR")
+    ev.add_argument("--dataset", required=True, metavar="DIR")
+    ev.add_argument("--split", default="test", choices=["train", "test"])
+    ev.set_defaults(handler=_evaluate)
+
+    gm = commands.add_parser("gmm", help="the Gaussian mixture at one configuration (JSON, m)")
+    gm.add_argument("--model", required=True, metavar="MODEL_DIR")
+    gm.add_argument("--displacements", required=True, type=_number_list, metavar="D1,D2,...")
+    gm.set_defaults(handler=_gmm)
     return parser
 
 

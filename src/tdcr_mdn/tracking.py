@@ -28,8 +28,8 @@ def tracking_uri(configured: str | None) -> str:
     relative sqlite path is made absolute (jobs may run in other folders)."""
     uri = os.environ.get("MLFLOW_TRACKING_URI") or configured or DEFAULT_URI
     prefix = "sqlite:///"
-    if uri.startswith(prefix) and not uri[len(prefix):].startswith("/"):
-        path = Path(uri[len(prefix):]).resolve()
+    if uri.startswith(prefix) and not uri[len(prefix) :].startswith("/"):
+        path = Path(uri[len(prefix) :]).resolve()
         path.parent.mkdir(parents=True, exist_ok=True)
         uri = prefix + str(path)
     return uri
@@ -37,8 +37,16 @@ def tracking_uri(configured: str | None) -> str:
 
 def _transient(error: Exception) -> bool:
     text = str(error).lower()
-    return any(s in text for s in ("database is locked", "database table is locked",
-                                   "unique constraint failed", "disk i/o error", "busy"))
+    return any(
+        s in text
+        for s in (
+            "database is locked",
+            "database table is locked",
+            "unique constraint failed",
+            "disk i/o error",
+            "busy",
+        )
+    )
 
 
 def retry(call: Callable[..., T], *args: Any, attempts: int = 12, **kwargs: Any) -> T:
@@ -47,7 +55,7 @@ def retry(call: Callable[..., T], *args: Any, attempts: int = 12, **kwargs: Any)
     for attempt in range(attempts):
         try:
             return call(*args, **kwargs)
-        except Exception as error:  # noqa: BLE001 (mlflow wraps sqlite errors in its own)
+        except Exception as error:
             if attempt == attempts - 1 or not _transient(error):
                 raise
             time.sleep(delay * (1 + random.random()))
@@ -69,16 +77,19 @@ class Tracker:
             if artifact_root is not None and uri.startswith("sqlite:"):
                 location = Path(artifact_root).resolve().as_uri()
             try:
-                self.experiment_id = retry(self.client.create_experiment, experiment,
-                                           artifact_location=location)
-            except Exception:  # noqa: BLE001 (created by another job meanwhile)
-                self.experiment_id = retry(self.client.get_experiment_by_name,
-                                           experiment).experiment_id
+                self.experiment_id = retry(
+                    self.client.create_experiment, experiment, artifact_location=location
+                )
+            except Exception:
+                self.experiment_id = retry(
+                    self.client.get_experiment_by_name, experiment
+                ).experiment_id
         else:
             self.experiment_id = found.experiment_id
 
-    def start_run(self, name: str, parent_run_id: str | None = None,
-                  tags: dict[str, str] | None = None) -> str:
+    def start_run(
+        self, name: str, parent_run_id: str | None = None, tags: dict[str, str] | None = None
+    ) -> str:
         all_tags = {"mlflow.runName": name, **(tags or {})}
         if parent_run_id:
             all_tags[PARENT_TAG] = parent_run_id
@@ -88,16 +99,21 @@ class Tracker:
     def log_params(self, run_id: str, params: dict[str, Any]) -> None:
         from mlflow.entities import Param
 
-        retry(self.client.log_batch, run_id,
-              params=[Param(str(k), str(v)[:6000]) for k, v in params.items()])
+        retry(
+            self.client.log_batch,
+            run_id,
+            params=[Param(str(k), str(v)[:6000]) for k, v in params.items()],
+        )
 
-    def log_metrics(self, run_id: str, metrics: dict[str, float], step: int | None = None
-                    ) -> None:
+    def log_metrics(self, run_id: str, metrics: dict[str, float], step: int | None = None) -> None:
         from mlflow.entities import Metric
 
         stamp = int(time.time() * 1000)
-        retry(self.client.log_batch, run_id,
-              metrics=[Metric(k, float(v), stamp, step or 0) for k, v in metrics.items()])
+        retry(
+            self.client.log_batch,
+            run_id,
+            metrics=[Metric(k, float(v), stamp, step or 0) for k, v in metrics.items()],
+        )
 
     def log_artifact(self, run_id: str, path: str | Path, folder: str | None = None) -> None:
         retry(self.client.log_artifact, run_id, str(path), folder)

@@ -28,7 +28,7 @@ class Normalisation:
 
     def inputs(self, displacements: np.ndarray) -> np.ndarray:
         lo, hi = self.limits[:, 0], self.limits[:, 1]
-        return (2.0 * (np.asarray(displacements, dtype=np.float64) - lo) / (hi - lo) - 1.0)
+        return 2.0 * (np.asarray(displacements, dtype=np.float64) - lo) / (hi - lo) - 1.0
 
     def points(self, xyz: np.ndarray) -> np.ndarray:
         return (np.asarray(xyz, dtype=np.float64) - self.centre) / self.scale
@@ -39,13 +39,19 @@ class Normalisation:
         return float(np.log(self.scale).sum())
 
     def to_json(self) -> dict:
-        return {"limits": self.limits.tolist(), "centre": self.centre.tolist(),
-                "scale": self.scale.tolist()}
+        return {
+            "limits": self.limits.tolist(),
+            "centre": self.centre.tolist(),
+            "scale": self.scale.tolist(),
+        }
 
     @classmethod
     def from_json(cls, data: dict) -> Normalisation:
-        return cls(np.array(data["limits"], dtype=float), np.array(data["centre"], dtype=float),
-                   np.array(data["scale"], dtype=float))
+        return cls(
+            np.array(data["limits"], dtype=float),
+            np.array(data["centre"], dtype=float),
+            np.array(data["scale"], dtype=float),
+        )
 
 
 @dataclass
@@ -63,15 +69,22 @@ class ConfigurationPoints:
         return len(self.config_ids)
 
     def subset(self, rows: np.ndarray) -> ConfigurationPoints:
-        return ConfigurationPoints(self.config_ids[rows], self.displacements[rows], self.points,
-                                   self.start[rows], self.count[rows])
+        return ConfigurationPoints(
+            self.config_ids[rows],
+            self.displacements[rows],
+            self.points,
+            self.start[rows],
+            self.count[rows],
+        )
 
-    def sample(self, rows: np.ndarray, per_configuration: int, rng: np.random.Generator
-               ) -> np.ndarray:
+    def sample(
+        self, rows: np.ndarray, per_configuration: int, rng: np.random.Generator
+    ) -> np.ndarray:
         """(len(rows), per_configuration, 3) points drawn uniformly (with replacement) from each
         configuration's cloud."""
-        offsets = np.floor(rng.random((len(rows), per_configuration))
-                           * self.count[rows][:, None]).astype(np.int64)
+        offsets = np.floor(
+            rng.random((len(rows), per_configuration)) * self.count[rows][:, None]
+        ).astype(np.int64)
         return self.points[self.start[rows][:, None] + offsets]
 
 
@@ -83,8 +96,10 @@ def load_split(folder: str | Path, split: str | None) -> tuple[ConfigurationPoin
     columns = displacement_columns(int(n)) if isinstance(n, int) and n > 0 else []
     missing = [c for c in ["config_id", "split", *columns] if c not in configurations]
     if not columns or missing:
-        raise TdcrError(f"{folder}: configurations.parquet lacks {missing or 'd1..dM'} "
-                        f"(dataset.json says n_tendons = {n})")
+        raise TdcrError(
+            f"{folder}: configurations.parquet lacks {missing or 'd1..dM'} "
+            f"(dataset.json says n_tendons = {n})"
+        )
     missing = [c for c in ("config_id", "capture_id", "x", "y", "z") if c not in points]
     if missing:
         raise TdcrError(f"{folder}: points.parquet lacks columns {missing}")
@@ -96,8 +111,9 @@ def load_split(folder: str | Path, split: str | None) -> tuple[ConfigurationPoin
     if points.empty:
         raise TdcrError(f"{folder}: the {split or 'whole'} split has no points")
     points = points.sort_values("config_id", kind="stable")
-    ids, start, count = np.unique(points["config_id"].to_numpy(), return_index=True,
-                                  return_counts=True)
+    ids, start, count = np.unique(
+        points["config_id"].to_numpy(), return_index=True, return_counts=True
+    )
     by_id = configurations.set_index("config_id").loc[ids]
     data = ConfigurationPoints(
         config_ids=ids,
@@ -129,8 +145,10 @@ def validation_split(n: int, fraction: float, seed: int) -> tuple[np.ndarray, np
     """(train rows, validation rows): a seeded share of the training configurations."""
     n_val = max(1, round(fraction * n))
     if n_val >= n:
-        raise TdcrError(f"train.validation_fraction: {fraction} of {n} training configurations "
-                        "leaves none to train on")
+        raise TdcrError(
+            f"train.validation_fraction: {fraction} of {n} training configurations "
+            "leaves none to train on"
+        )
     order = np.random.default_rng([seed, 0xFA1]).permutation(n)
     return np.sort(order[n_val:]), np.sort(order[:n_val])
 

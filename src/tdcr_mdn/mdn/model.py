@@ -66,8 +66,9 @@ def cholesky_factor(u: torch.Tensor) -> torch.Tensor:
     return torch.stack(rows, -2)
 
 
-def component_log_density(points: torch.Tensor, means: torch.Tensor, u: torch.Tensor
-                          ) -> torch.Tensor:
+def component_log_density(
+    points: torch.Tensor, means: torch.Tensor, u: torch.Tensor
+) -> torch.Tensor:
     """log N(x_p | mu_k, Sigma_k) for points (B, P, 3) and components (B, K, ...): (B, P, K)."""
     diff = points[:, :, None, :] - means[:, None, :, :]  # (B, P, K, 3)
     d = torch.exp(u[..., 0:3])[:, None]  # (B, 1, K, 3)
@@ -81,8 +82,9 @@ def component_log_density(points: torch.Tensor, means: torch.Tensor, u: torch.Te
     return u[..., 0:3].sum(-1)[:, None] - 0.5 * maha - 1.5 * LOG_2PI
 
 
-def mixture_log_density(points: torch.Tensor, log_weights: torch.Tensor, means: torch.Tensor,
-                        u: torch.Tensor) -> torch.Tensor:
+def mixture_log_density(
+    points: torch.Tensor, log_weights: torch.Tensor, means: torch.Tensor, u: torch.Tensor
+) -> torch.Tensor:
     """log p(x_p | d_b) of the mixture, (B, P), in the frame the parameters are in."""
     return torch.logsumexp(log_weights[:, None, :] + component_log_density(points, means, u), -1)
 

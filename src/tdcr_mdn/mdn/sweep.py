@@ -51,11 +51,12 @@ def choose_model(results: list[dict[str, Any]]) -> dict[str, Any]:
     reason = (
         f"lowest test NLL ({best['test_nll']:.4f} nats per point) among the "
         f"{len(clean)} of {len(results)} models without a collapsed component"
-        if clean else
-        f"every model has a collapsed component; lowest test NLL ({best['test_nll']:.4f})"
+        if clean
+        else f"every model has a collapsed component; lowest test NLL ({best['test_nll']:.4f})"
     )
-    collapsed = sorted({(r["combination"], r["components"]) for r in results
-                        if r["collapse"]["collapsed"] > 0})
+    collapsed = sorted(
+        {(r["combination"], r["components"]) for r in results if r["collapse"]["collapsed"] > 0}
+    )
     return {
         "combination": best["combination"],
         "components": best["components"],

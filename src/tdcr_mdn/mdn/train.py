@@ -53,8 +53,13 @@ class TrainSettings:
     def __post_init__(self):
         if self.components < 1:
             raise TdcrError(f"components: {self.components} must be >= 1")
-        for name in ("hidden", "depth", "points_per_configuration", "batch_configurations",
-                     "epochs"):
+        for name in (
+            "hidden",
+            "depth",
+            "points_per_configuration",
+            "batch_configurations",
+            "epochs",
+        ):
             if getattr(self, name) < 1:
                 raise TdcrError(f"{name}: {getattr(self, name)} must be >= 1")
 
@@ -100,12 +105,12 @@ class TrainedModel:
         self.network.eval()
         p = torch.as_tensor(self.normalisation.points(points), dtype=torch.float32)
         log_w, means, u = self.network(self._inputs(displacements))
-        return (mixture_log_density(p, log_w, means, u).double()
-                - self.normalisation.log_jacobian).numpy()
+        return (
+            mixture_log_density(p, log_w, means, u).double() - self.normalisation.log_jacobian
+        ).numpy()
 
     @torch.no_grad()
-    def sample(self, displacements: np.ndarray, count: int, rng: np.random.Generator
-               ) -> np.ndarray:
+    def sample(self, displacements: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
         """(count, 3) points in metres drawn from the mixture at one configuration."""
         g = self.gmm(np.atleast_2d(displacements))
         w, mu, cov = g["weights"][0], g["means"][0], g["covariances"][0]
@@ -122,8 +127,9 @@ def _batch_nll(network, inputs, points, log_jacobian) -> torch.Tensor:
     return -(mixture_log_density(points, log_w, means, u).mean()) + log_jacobian
 
 
-def dataset_nll(model: TrainedModel, data: ConfigurationPoints, chunk: int = 200_000
-                ) -> tuple[float, int]:
+def dataset_nll(
+    model: TrainedModel, data: ConfigurationPoints, chunk: int = 200_000
+) -> tuple[float, int]:
     """Mean NLL per point (nats, metres) over every point of every configuration, and the
     number of points."""
     model.network.eval()
@@ -134,38 +140,54 @@ def dataset_nll(model: TrainedModel, data: ConfigurationPoints, chunk: int = 200
         for c in range(len(data)):
             start, count = int(data.start[c]), int(data.count[c])
             for offset in range(0, count, chunk):
-                block = data.points[start + offset:start + min(count, offset + chunk)]
+                block = data.points[start + offset : start + min(count, offset + chunk)]
                 p = torch.as_tensor(model.normalisation.points(block), dtype=torch.float32)
-                logp = mixture_log_density(p[None], log_w[c:c + 1], means[c:c + 1], u[c:c + 1])
+                logp = mixture_log_density(
+                    p[None], log_w[c : c + 1], means[c : c + 1], u[c : c + 1]
+                )
                 total += float(logp.double().sum())
                 n += len(block)
     return -total / n + model.normalisation.log_jacobian, n
 
 
-def train(data: ConfigurationPoints, limits: np.ndarray, settings: TrainSettings,
-          on_epoch: Callable[[int, float, float], None] | None = None,
-          log: logging.Logger | None = None, threads: int = 1) -> TrainedModel:
+def train(
+    data: ConfigurationPoints,
+    limits: np.ndarray,
+    settings: TrainSettings,
+    on_epoch: Callable[[int, float, float], None] | None = None,
+    log: logging.Logger | None = None,
+    threads: int = 1,
+) -> TrainedModel:
     """Train on the configurations of ``data`` (the dataset's train split)."""
     log = log or logging.getLogger(__name__)
     torch.manual_seed(settings.seed)
     torch.set_num_threads(max(1, threads))
     rng = np.random.default_rng([settings.seed, 0x7A1])
-    train_rows, val_rows = validation_split(len(data), settings.validation_fraction,
-                                            settings.seed)
+    train_rows, val_rows = validation_split(len(data), settings.validation_fraction, settings.seed)
     training, validation = data.subset(train_rows), data.subset(val_rows)
     normalisation = fit_normalisation(training, limits)
-    network = MixtureDensityNetwork(normalisation.limits.shape[0], settings.components,
-                                    settings.hidden, settings.depth)
+    network = MixtureDensityNetwork(
+        normalisation.limits.shape[0], settings.components, settings.hidden, settings.depth
+    )
     optimiser = torch.optim.Adam(network.parameters(), lr=settings.learning_rate)
     model = TrainedModel(network, normalisation, settings, {})
-    train_inputs = torch.as_tensor(normalisation.inputs(training.displacements),
-                                   dtype=torch.float32)
+    train_inputs = torch.as_tensor(
+        normalisation.inputs(training.displacements), dtype=torch.float32
+    )
     # a fixed validation sample, so that epochs are compared on the same points
-    val_inputs = torch.as_tensor(normalisation.inputs(validation.displacements),
-                                 dtype=torch.float32)
-    val_points = torch.as_tensor(normalisation.points(validation.sample(
-        np.arange(len(validation)), settings.points_per_configuration,
-        np.random.default_rng([settings.seed, 0x7A2]))), dtype=torch.float32)
+    val_inputs = torch.as_tensor(
+        normalisation.inputs(validation.displacements), dtype=torch.float32
+    )
+    val_points = torch.as_tensor(
+        normalisation.points(
+            validation.sample(
+                np.arange(len(validation)),
+                settings.points_per_configuration,
+                np.random.default_rng([settings.seed, 0x7A2]),
+            )
+        ),
+        dtype=torch.float32,
+    )
     jacobian = normalisation.log_jacobian
     history: dict[str, list[float]] = {"train_nll": [], "val_nll": [], "epoch_seconds": []}
     best = (np.inf, -1, None)
@@ -176,9 +198,11 @@ def train(data: ConfigurationPoints, limits: np.ndarray, settings: TrainSettings
         order = rng.permutation(len(training))
         losses, weights = [], []
         for first in range(0, len(order), settings.batch_configurations):
-            rows = order[first:first + settings.batch_configurations]
-            points = torch.as_tensor(normalisation.points(training.sample(
-                rows, settings.points_per_configuration, rng)), dtype=torch.float32)
+            rows = order[first : first + settings.batch_configurations]
+            points = torch.as_tensor(
+                normalisation.points(training.sample(rows, settings.points_per_configuration, rng)),
+                dtype=torch.float32,
+            )
             loss = _batch_nll(network, train_inputs[rows], points, jacobian)
             optimiser.zero_grad()
             loss.backward()
@@ -197,22 +221,35 @@ def train(data: ConfigurationPoints, limits: np.ndarray, settings: TrainSettings
         if val < best[0]:
             best = (val, epoch, {k: v.clone() for k, v in network.state_dict().items()})
         if epoch % 10 == 0 or epoch == settings.epochs - 1:
-            log.info("K=%d epoch %d: train NLL %.4f, validation NLL %.4f (best %.4f at %d)",
-                     settings.components, epoch, train_nll, val, best[0], best[1])
+            log.info(
+                "K=%d epoch %d: train NLL %.4f, validation NLL %.4f (best %.4f at %d)",
+                settings.components,
+                epoch,
+                train_nll,
+                val,
+                best[0],
+                best[1],
+            )
         if epoch - best[1] >= settings.patience:
-            log.info("early stop at epoch %d: no validation gain for %d epochs", epoch,
-                     settings.patience)
+            log.info(
+                "early stop at epoch %d: no validation gain for %d epochs", epoch, settings.patience
+            )
             break
     network.load_state_dict(best[2])
-    history.update(best_epoch=best[1], best_val_nll=best[0],
-                   train_seconds=time.perf_counter() - began,
-                   train_configurations=len(training), val_configurations=len(validation))
+    history.update(
+        best_epoch=best[1],
+        best_val_nll=best[0],
+        train_seconds=time.perf_counter() - began,
+        train_configurations=len(training),
+        val_configurations=len(validation),
+    )
     model.history = history
     return model
 
 
-def weight_statistics(model: TrainedModel, displacements: np.ndarray, threshold: float
-                      ) -> dict[str, Any]:
+def weight_statistics(
+    model: TrainedModel, displacements: np.ndarray, threshold: float
+) -> dict[str, Any]:
     """Mode collapse (Sec. 4): component k is collapsed when its weight stays below threshold
     at every one of the given configurations."""
     weights = model.gmm(displacements)["weights"]
@@ -264,15 +301,16 @@ def load_model(folder: str | Path) -> TrainedModel:
     if meta.get("format") != "tdcr-mdn model 1":
         raise TdcrError(f"{folder}/model.json: unknown format {meta.get('format')!r}")
     settings = TrainSettings(**meta["settings"])
-    network = MixtureDensityNetwork(meta["n_tendons"], settings.components, settings.hidden,
-                                    settings.depth)
+    network = MixtureDensityNetwork(
+        meta["n_tendons"], settings.components, settings.hidden, settings.depth
+    )
     network.load_state_dict(torch.load(folder / "model.pt", weights_only=True))
     network.eval()
-    return TrainedModel(network, Normalisation.from_json(meta["normalisation"]), settings,
-                        meta.get("history", {}))
+    return TrainedModel(
+        network, Normalisation.from_json(meta["normalisation"]), settings, meta.get("history", {})
+    )
 
 
 def check_tendons(model: TrainedModel, n_tendons: int, source: str) -> None:
     if model.n_tendons != n_tendons:
-        raise TdcrError(f"the model takes {model.n_tendons} tendons but {source} has "
-                        f"{n_tendons}")
+        raise TdcrError(f"the model takes {model.n_tendons} tendons but {source} has {n_tendons}")

@@ -1,0 +1,320 @@
+"""The mixture density network: the loss against references, recovery of known distributions,
+model folders, mode collapse, the choice of K, and the train / evaluate / gmm commands."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from scipy.stats import multivariate_normal
+
+from tdcr_mdn.errors import TdcrError
+from tdcr_mdn.ingest.dataset import write_dataset
+from tdcr_mdn.mdn.data import load_split, robot_limits
+from tdcr_mdn.mdn.model import (
+    MixtureDensityNetwork,
+    cholesky_factor,
+    covariances,
+    mixture_log_density,
+)
+from tdcr_mdn.mdn.sweep import choose_model, expand_sweep
+from tdcr_mdn.mdn.train import (
+    TrainSettings,
+    dataset_nll,
+    load_model,
+    save_model,
+    train,
+    weight_statistics,
+)
+
+LIMITS = [[-0.01, 0.04], [-0.01, 0.04]]
+
+
+def write_synthetic(
+    folder: Path,
+    displacements: np.ndarray,
+    sampler,
+    points: int,
+    test_every: int = 4,
+    seed: int = 0,
+) -> None:
+    """A dataset in the processed format: sampler(d, n, rng) -> (n, 3) points in metres."""
+    rng = np.random.default_rng(seed)
+    configs = pd.DataFrame({"config_id": np.arange(len(displacements), dtype=np.int64)})
+    configs["split"] = ["test" if i % test_every == 0 else "train" for i in configs.index]
+    for i in range(displacements.shape[1]):
+        configs[f"d{i + 1}"] = displacements[:, i]
+    tables = []
+    for c, d in enumerate(displacements):
+        xyz = sampler(d, points, rng)
+        tables.append(
+            pd.DataFrame(
+                {
+                    "config_id": np.full(points, c, np.int64),
+                    "capture_id": np.full(points, c, np.int64),
+                    **{a: xyz[:, j].astype(np.float32) for j, a in enumerate("xyz")},
+                }
+            )
+        )
+    metadata = {
+        "n_tendons": displacements.shape[1],
+        "robot": {"tendons": [{"displacement_limits": lim} for lim in LIMITS]},
+    }
+    write_dataset(folder, configs, pd.concat(tables, ignore_index=True), metadata)
+
+
+def test_the_loss_is_the_mixture_log_density_of_torch_distributions():
+    torch.manual_seed(0)
+    b, p, k = 3, 50, 4
+    points = torch.randn(b, p, 3, dtype=torch.float64)
+    log_w = torch.log_softmax(torch.randn(b, k, dtype=torch.float64), -1)
+    means = torch.randn(b, k, 3, dtype=torch.float64)
+    u = 0.5 * torch.randn(b, k, 6, dtype=torch.float64)
+    ours = mixture_log_density(points, log_w, means, u)
+    ubar = cholesky_factor(u)
+    mixture = torch.distributions.MixtureSameFamily(
+        torch.distributions.Categorical(logits=log_w),
+        torch.distributions.MultivariateNormal(
+            means, precision_matrix=ubar.transpose(-1, -2) @ ubar
+        ),
+    )
+    reference = mixture.log_prob(points.transpose(0, 1)).transpose(0, 1)
+    torch.testing.assert_close(ours, reference, rtol=1e-10, atol=1e-10)
+    # and one component against scipy, through the covariance
+    cov = covariances(u)[0, 0].numpy()
+    scipy_logpdf = multivariate_normal(means[0, 0].numpy(), cov).logpdf(points[0].numpy())
+    single = mixture_log_density(
+        points[:1], torch.zeros(1, 1, dtype=torch.float64), means[:1, :1], u[:1, :1]
+    )
+    np.testing.assert_allclose(single[0].numpy(), scipy_logpdf, rtol=1e-10)
+
+
+def test_k1_matches_the_closed_form_gaussian_fit(tmp_path):
+    mean = np.array([0.02, -0.01, 0.12])
+    cov = np.array([[4e-5, 1e-5, 0.0], [1e-5, 2e-5, 5e-6], [0.0, 5e-6, 9e-5]])
+
+    def sampler(d, n, rng):
+        return rng.multivariate_normal(mean, cov, n)
+
+    d = np.random.default_rng(1).uniform(-0.01, 0.04, (24, 2))
+    write_synthetic(tmp_path / "ds", d, sampler, 400)
+    data, metadata = load_split(tmp_path / "ds", "train")
+    model = train(
+        data,
+        robot_limits(metadata),
+        TrainSettings(
+            components=1,
+            hidden=16,
+            depth=1,
+            learning_rate=0.01,
+            points_per_configuration=200,
+            batch_configurations=16,
+            epochs=300,
+            patience=300,
+            validation_fraction=0.2,
+        ),
+    )
+    xyz = data.points.astype(np.float64)
+    fit_mean, fit_cov = xyz.mean(axis=0), np.cov(xyz.T, bias=True)
+    closed_form_nll = -multivariate_normal(fit_mean, fit_cov).logpdf(xyz).mean()
+    nll, n = dataset_nll(model, data)
+    assert n == len(xyz)
+    assert nll == pytest.approx(closed_form_nll, abs=0.03)
+    g = model.gmm(d[:3])
+    np.testing.assert_allclose(g["weights"], 1.0)
+    np.testing.assert_allclose(g["means"][:, 0], np.broadcast_to(fit_mean, (3, 3)), atol=3e-4)
+    np.testing.assert_allclose(
+        g["covariances"][:, 0], np.broadcast_to(fit_cov, (3, 3, 3)), atol=1.5e-5
+    )
+
+
+def known_gmm(d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A conditional GMM: two components whose means move with d (m)."""
+    shift = np.array([2.0 * d[0], -1.5 * d[1], d[0] + d[1]])
+    means = np.array([[0.0, 0.0, 0.10], [0.03, 0.01, 0.14]]) + shift
+    covs = np.array([np.diag([2e-5, 1e-5, 3e-5]), np.diag([1e-5, 3e-5, 1e-5])])
+    return np.array([0.35, 0.65]), means, covs
+
+
+def sample_known(d, n, rng):
+    w, means, covs = known_gmm(d)
+    pick = rng.choice(2, size=n, p=w)
+    return np.array([rng.multivariate_normal(means[k], covs[k]) for k in pick])
+
+
+def true_nll(data) -> float:
+    total, n = 0.0, 0
+    for c in range(len(data)):
+        w, means, covs = known_gmm(data.displacements[c])
+        xyz = data.points[data.start[c] : data.start[c] + data.count[c]].astype(np.float64)
+        dens = sum(w[k] * multivariate_normal(means[k], covs[k]).pdf(xyz) for k in range(2))
+        total -= np.log(dens).sum()
+        n += len(xyz)
+    return total / n
+
+
+def test_a_known_conditional_gmm_is_learned_to_its_true_nll(tmp_path):
+    d = np.random.default_rng(2).uniform(-0.01, 0.04, (64, 2))
+    write_synthetic(tmp_path / "ds", d, sample_known, 300)
+    data, metadata = load_split(tmp_path / "ds", "train")
+    test, _ = load_split(tmp_path / "ds", "test")
+    model = train(
+        data,
+        robot_limits(metadata),
+        TrainSettings(
+            components=2,
+            hidden=64,
+            depth=2,
+            learning_rate=0.005,
+            points_per_configuration=128,
+            batch_configurations=16,
+            epochs=150,
+            patience=40,
+            seed=3,
+        ),
+    )
+    nll, _ = dataset_nll(model, test)
+    assert nll == pytest.approx(true_nll(test), abs=0.15)
+    assert nll > true_nll(test) - 0.05  # cannot beat the truth by more than sampling noise
+    weights = np.sort(model.gmm(test.displacements)["weights"], axis=1).mean(axis=0)
+    np.testing.assert_allclose(weights, [0.35, 0.65], atol=0.08)
+
+
+def test_save_and_load_give_identical_outputs(tmp_path):
+    d = np.random.default_rng(3).uniform(-0.01, 0.04, (12, 2))
+    write_synthetic(tmp_path / "ds", d, sample_known, 50)
+    data, metadata = load_split(tmp_path / "ds", "train")
+    model = train(
+        data,
+        robot_limits(metadata),
+        TrainSettings(
+            components=3,
+            hidden=8,
+            depth=1,
+            epochs=2,
+            points_per_configuration=8,
+            validation_fraction=0.3,
+        ),
+    )
+    save_model(model, tmp_path / "model")
+    again = load_model(tmp_path / "model")
+    for key in ("weights", "means", "covariances"):
+        np.testing.assert_array_equal(model.gmm(d)[key], again.gmm(d)[key])
+    test, _ = load_split(tmp_path / "ds", "test")
+    assert dataset_nll(model, test) == dataset_nll(again, test)
+
+
+def test_collapsed_components_are_counted():
+    from tdcr_mdn.mdn.data import Normalisation
+    from tdcr_mdn.mdn.train import TrainedModel
+
+    network = MixtureDensityNetwork(2, 3, hidden=4, depth=1)
+    with torch.no_grad():
+        network.logits.bias.copy_(torch.tensor([0.0, 0.0, -12.0]))
+    model = TrainedModel(
+        network,
+        Normalisation(np.array(LIMITS), np.zeros(3), np.ones(3)),
+        TrainSettings(components=3),
+        {},
+    )
+    stats = weight_statistics(model, np.random.default_rng(0).uniform(-0.01, 0.04, (20, 2)), 0.01)
+    assert stats["collapsed"] == 1 and stats["collapsed_components"] == [2]
+    assert stats["weight_max"][2] < 1e-4
+
+
+def test_the_choice_skips_collapsed_models():
+    def result(k, nll, collapsed):
+        return {
+            "combination": "default",
+            "components": k,
+            "test_nll": nll,
+            "collapse": {"collapsed": collapsed},
+        }
+
+    chosen = choose_model([result(1, -7.0, 0), result(5, -8.0, 0), result(7, -8.5, 2)])
+    assert chosen["components"] == 5
+    assert chosen["collapsed_models"] == [{"combination": "default", "components": 7}]
+    assert "2 of 3 models" in chosen["reason"]
+    assert set(expand_sweep({"hidden": [8, 16], "learning_rate": [0.1, 0.2], "depth": 2})) == {
+        "hidden-8_learning_rate-0.1",
+        "hidden-8_learning_rate-0.2",
+        "hidden-16_learning_rate-0.1",
+        "hidden-16_learning_rate-0.2",
+    }
+
+
+def test_bad_input_gives_clear_errors(tmp_path):
+    with pytest.raises(TdcrError, match="components: 0 must be >= 1"):
+        TrainSettings(components=0)
+    with pytest.raises(TdcrError, match="not found"):
+        load_split(tmp_path / "nothing", "train")
+    d = np.random.default_rng(4).uniform(-0.01, 0.04, (8, 2))
+    write_synthetic(tmp_path / "ds", d, sample_known, 10)
+    with pytest.raises(TdcrError, match="no configuration in split 'validation'"):
+        load_split(tmp_path / "ds", "validation")
+    meta = json.loads((tmp_path / "ds" / "dataset.json").read_text())
+    (tmp_path / "ds" / "dataset.json").write_text(json.dumps({**meta, "n_tendons": 3}))
+    with pytest.raises(TdcrError, match="lacks"):
+        load_split(tmp_path / "ds", "train")
+    with pytest.raises(TdcrError, match="not a model folder"):
+        load_model(tmp_path)
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    cli = str(Path(sys.executable).with_name("tdcr-mdn"))
+    return subprocess.run([cli, *args], capture_output=True, text=True, timeout=300)
+
+
+def test_train_evaluate_and_gmm_commands(tmp_path):
+    d = np.random.default_rng(5).uniform(-0.01, 0.04, (16, 2))
+    write_synthetic(tmp_path / "ds", d, sample_known, 60)
+    trained = run_cli(
+        "train",
+        "--dataset",
+        str(tmp_path / "ds"),
+        "--components",
+        "2",
+        "--out",
+        str(tmp_path / "model"),
+        "--epochs",
+        "3",
+        "--seed",
+        "1",
+        "--hidden",
+        "16",
+    )
+    assert trained.returncode == 0, trained.stderr
+    summary = json.loads(trained.stdout)
+    assert summary["components"] == 2 and (tmp_path / "model" / "model.pt").is_file()
+    evaluated = run_cli(
+        "evaluate", "--model", str(tmp_path / "model"), "--dataset", str(tmp_path / "ds")
+    )
+    assert evaluated.returncode == 0, evaluated.stderr
+    out = json.loads(evaluated.stdout)
+    test, _ = load_split(tmp_path / "ds", "test")
+    assert out["configurations"] == len(test) and out["points"] == len(test.points)
+    assert out["nll"] == pytest.approx(dataset_nll(load_model(tmp_path / "model"), test)[0])
+    gmm = run_cli("gmm", "--model", str(tmp_path / "model"), "--displacements", "0.01,-0.005")
+    assert gmm.returncode == 0, gmm.stderr
+    g = json.loads(gmm.stdout)
+    assert np.shape(g["means"]) == (2, 3) and np.shape(g["covariances"]) == (2, 3, 3)
+    assert sum(g["weights"]) == pytest.approx(1.0)
+    wrong = run_cli("gmm", "--model", str(tmp_path / "model"), "--displacements", "0.01")
+    assert wrong.returncode == 2 and "takes 2 displacements, got 1" in wrong.stderr
+    bad_k = run_cli(
+        "train",
+        "--dataset",
+        str(tmp_path / "ds"),
+        "--components",
+        "0",
+        "--out",
+        str(tmp_path / "m0"),
+    )
+    assert bad_k.returncode == 2 and "components: 0 must be >= 1" in bad_k.stderr
+    assert not (tmp_path / "m0").exists()
