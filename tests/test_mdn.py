@@ -318,3 +318,32 @@ def test_train_evaluate_and_gmm_commands(tmp_path):
     )
     assert bad_k.returncode == 2 and "components: 0 must be >= 1" in bad_k.stderr
     assert not (tmp_path / "m0").exists()
+
+
+def test_the_compiled_forward_pass_equals_the_torch_model():
+    from tdcr_mdn.mdn.data import Normalisation
+    from tdcr_mdn.mdn.fast import FastGMM
+    from tdcr_mdn.mdn.train import TrainedModel
+
+    torch.manual_seed(0)
+    network = MixtureDensityNetwork(2, 4, hidden=32, depth=3)
+    with torch.no_grad():
+        for parameter in network.parameters():
+            parameter.add_(0.2 * torch.randn_like(parameter))
+    model = TrainedModel(
+        network,
+        Normalisation(np.array(LIMITS), np.array([0.0, 0.01, 0.1]), np.array([0.03, 0.02, 0.05])),
+        TrainSettings(components=4, hidden=32, depth=3),
+        {},
+    )
+    fast = FastGMM(model)
+    for d in np.random.default_rng(1).uniform(-0.01, 0.04, (5, 2)):
+        weights, means, _ = fast(d)
+        reference = model.gmm(d)
+        np.testing.assert_allclose(weights, reference["weights"][0], rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(means, reference["means"][0], rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(
+            fast.covariances(), reference["covariances"][0], rtol=1e-4, atol=1e-12
+        )
+    with pytest.raises(TdcrError, match="takes 2 displacements, got 3"):
+        fast(np.zeros(3))

@@ -1,0 +1,84 @@
+"""Benchmark: one forward pass of the mixture density network for a single configuration.
+
+    python benchmarks/mdn_speed.py [--model results/models/chosen] [--samples 10000]
+
+Times, on one pinned core over --samples random configurations after warm-up: the compiled
+forward pass (tdcr_mdn.mdn.fast.FastGMM, what planning and IK call), torch's forward pass for
+one configuration, and torch batched over all of them. Without --model it times an untrained
+network of the paper-scale architecture (the cost does not depend on the weights). The paper
+reports 0.33 ms per configuration; the target here is <= 0.02 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from tdcr_mdn.mdn.data import Normalisation  # noqa: E402
+from tdcr_mdn.mdn.fast import FastGMM  # noqa: E402
+from tdcr_mdn.mdn.model import MixtureDensityNetwork  # noqa: E402
+from tdcr_mdn.mdn.train import TrainedModel, TrainSettings, load_model  # noqa: E402
+from tdcr_mdn.timing import (  # noqa: E402
+    machine_info,
+    pin_to_one_core,
+    time_calls,
+    uniform_configurations,
+)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--model")
+    parser.add_argument("--components", type=int, default=5)
+    parser.add_argument("--samples", type=int, default=10_000)
+    parser.add_argument("--warmup", type=int, default=500)
+    args = parser.parse_args(argv)
+    pin_to_one_core()
+    torch.set_num_threads(1)
+    if args.model:
+        model = load_model(args.model)
+    else:
+        limits = np.array([[-0.01, 0.04]] * 4)
+        model = TrainedModel(
+            MixtureDensityNetwork(4, args.components),
+            Normalisation(limits, np.zeros(3), np.ones(3)),
+            TrainSettings(components=args.components),
+            {},
+        )
+    rng = np.random.default_rng(0)
+    inputs = uniform_configurations(model.normalisation.limits, args.samples + args.warmup, rng)
+    fast = FastGMM(model)
+    fast_times, _ = time_calls(fast, inputs, args.warmup)
+    net = model.network.eval()
+    scaled = torch.as_tensor(model.normalisation.inputs(inputs), dtype=torch.float32)
+    with torch.no_grad():
+        torch_times, _ = time_calls(lambda x: net(x[None]), scaled, args.warmup)
+        start = time.perf_counter()
+        net(scaled)
+        batched = (time.perf_counter() - start) / len(scaled)
+    report = {
+        "components": model.settings.components,
+        "hidden": model.settings.hidden,
+        "depth": model.settings.depth,
+        "fast_single": fast_times.to_dict(),
+        "torch_single": torch_times.to_dict(),
+        "torch_batched_ms_per_configuration": batched * 1e3,
+        "target_single_ms": 0.02,
+        "paper_ms": 0.33,
+        "machine": machine_info(),
+    }
+    print(json.dumps(report, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
