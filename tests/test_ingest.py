@@ -277,3 +277,31 @@ def test_bag_to_points_cli(tmp_path):
         timeout=60,
     )
     assert bad.returncode == 2 and "missing.bag" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_capture_tips_are_the_mean_of_the_farthest_points():
+    from tdcr_mdn.figures.dataset import capture_tips
+
+    rng = np.random.default_rng(0)
+    points = pd.DataFrame(
+        {
+            "capture_id": rng.integers(0, 20, 1000),
+            **{c: rng.normal(size=1000).astype(np.float32) for c in "xyz"},
+        }
+    )
+    points["config_id"] = points["capture_id"] // 5
+    tips = capture_tips(points, 7).set_index("capture_id")
+    for capture_id, group in points.groupby("capture_id"):
+        xyz = group[["x", "y", "z"]].to_numpy(dtype=np.float64)
+        farthest = xyz[np.argsort(np.linalg.norm(xyz, axis=1))[-7:]].mean(axis=0)
+        np.testing.assert_allclose(tips.loc[capture_id, ["x", "y", "z"]], farthest, atol=1e-6)
+        assert tips.loc[capture_id, "config_id"] == capture_id // 5
+
+
+def test_a_bag_without_frames_is_an_error(tmp_path):
+    camera = VirtualCamera(QUIET, look_at_transform([0.3, 0, 0.1], [0, 0, 0.1]), [])
+    write_bag(tmp_path / "empty.bag", camera, [], np.random.default_rng(0))
+    from tdcr_mdn.ingest.pointcloud import bag_to_points
+
+    with pytest.raises(TdcrError, match=r"empty\.bag: the bag holds no depth frame"):
+        bag_to_points(str(tmp_path / "empty.bag"))

@@ -13,22 +13,19 @@ from tdcr_mdn.figures import plt
 def capture_tips(points: pd.DataFrame, count: int = 30) -> pd.DataFrame:
     """A tip estimate per capture: the mean of its ``count`` points farthest from the base
     (the robot's base is the origin; its tip is its farthest part), m."""
-    xyz = points[["x", "y", "z"]].to_numpy(dtype=np.float64)
-    distance = np.linalg.norm(xyz, axis=1)
-    frame = pd.DataFrame(
-        {
-            "capture_id": points["capture_id"].to_numpy(),
-            "config_id": points["config_id"].to_numpy(),
-            "distance": distance,
-        }
-    )
-    frame[["x", "y", "z"]] = xyz
-    farthest = frame.sort_values("distance").groupby("capture_id").tail(count)
-    return (
-        farthest.groupby("capture_id")
-        .agg(config_id=("config_id", "first"), x=("x", "mean"), y=("y", "mean"), z=("z", "mean"))
-        .reset_index()
-    )
+    xyz = points[["x", "y", "z"]].to_numpy(dtype=np.float32)
+    capture = points["capture_id"].to_numpy()
+    order = np.lexsort((np.einsum("ij,ij->i", xyz, xyz), capture))  # by capture, then distance
+    ids, first, counts = np.unique(capture[order], return_index=True, return_counts=True)
+    last = first + counts  # the farthest points of each capture end its run
+    take = np.minimum(counts, count)
+    rows = np.repeat(last - take, take) + (np.arange(take.sum()) - np.repeat(np.cumsum(take)
+                                                                              - take, take))
+    sums = np.add.reduceat(xyz[order[rows]].astype(np.float64), np.cumsum(take) - take, axis=0)
+    tips = sums / take[:, None]
+    config = points["config_id"].to_numpy()[order[first]]
+    return pd.DataFrame({"capture_id": ids, "config_id": config, "x": tips[:, 0],
+                         "y": tips[:, 1], "z": tips[:, 2]})
 
 
 def spread_summary(tips: pd.DataFrame) -> dict[str, Any]:
