@@ -19,13 +19,15 @@ def capture_tips(points: pd.DataFrame, count: int = 30) -> pd.DataFrame:
     ids, first, counts = np.unique(capture[order], return_index=True, return_counts=True)
     last = first + counts  # the farthest points of each capture end its run
     take = np.minimum(counts, count)
-    rows = np.repeat(last - take, take) + (np.arange(take.sum()) - np.repeat(np.cumsum(take)
-                                                                              - take, take))
+    rows = np.repeat(last - take, take) + (
+        np.arange(take.sum()) - np.repeat(np.cumsum(take) - take, take)
+    )
     sums = np.add.reduceat(xyz[order[rows]].astype(np.float64), np.cumsum(take) - take, axis=0)
     tips = sums / take[:, None]
     config = points["config_id"].to_numpy()[order[first]]
-    return pd.DataFrame({"capture_id": ids, "config_id": config, "x": tips[:, 0],
-                         "y": tips[:, 1], "z": tips[:, 2]})
+    return pd.DataFrame(
+        {"capture_id": ids, "config_id": config, "x": tips[:, 0], "y": tips[:, 1], "z": tips[:, 2]}
+    )
 
 
 def spread_summary(tips: pd.DataFrame) -> dict[str, Any]:

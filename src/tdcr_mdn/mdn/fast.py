@@ -18,56 +18,59 @@ from tdcr_mdn.mdn.train import TrainedModel
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
-def _forward(
-    x,
-    weights,
-    biases,
-    n_trunk,
-    out_means,
-    out_prec,
-    out_logits,
-    centre,
-    scale,
-    lo,
-    span,
-    h_a,
-    h_b,
-    weights_out,
-    means_out,
-    precision_out,
-):
-    """One configuration: scaled input -> trunk (SiLU) -> heads -> mixture in metres."""
-    n_in = x.shape[0]
+def _forward(x, params, layout, work, weights_out, means_out, precision_out):
+    """One configuration: scaled input -> trunk (SiLU) -> heads -> mixture in metres.
+
+    params holds, flat: lo, span (inputs), centre, scale (points), then per trunk layer its
+    weight matrix and bias, then the heads' (means, precision, logits); layout holds
+    (inputs, trunk layers, K, widths of the trunk layers...). work is scratch (2 x width).
+    """
+    n_in, n_trunk, k = layout[0], layout[1], layout[2]
+    lo, span = params[0:n_in], params[n_in : 2 * n_in]
+    centre, scale = params[2 * n_in : 2 * n_in + 3], params[2 * n_in + 3 : 2 * n_in + 6]
+    offset = 2 * n_in + 6
+    cur, nxt = work[0], work[1]
     for i in range(n_in):
-        h_a[i] = 2.0 * (x[i] - lo[i]) / span[i] - 1.0
+        cur[i] = 2.0 * (x[i] - lo[i]) / span[i] - 1.0
     width = n_in
-    cur, nxt = h_a, h_b
     for layer in range(n_trunk):
-        w, b = weights[layer], biases[layer]
-        rows = w.shape[0]
+        rows = layout[3 + layer]
+        w = params[offset : offset + rows * width].reshape((rows, width))
+        offset += rows * width
         z = w @ cur[:width]  # BLAS matrix-vector product
         for r in range(rows):
-            s = z[r] + b[r]
-            nxt[r] = s / (1.0 + math.exp(-s))  # SiLU
+            v = z[r] + params[offset + r]
+            nxt[r] = v / (1.0 + math.exp(-v))  # SiLU
+        offset += rows
         width = rows
         cur, nxt = nxt, cur
-    k = out_logits[1].shape[0]
     h = cur[:width]
-    logits = out_logits[0] @ h + out_logits[1]
-    peak = logits.max()
+    wm = params[offset : offset + 3 * k * width].reshape((3 * k, width))
+    offset += 3 * k * width
+    means = wm @ h
+    for j in range(k):
+        for a in range(3):
+            means_out[j, a] = (means[3 * j + a] + params[offset + 3 * j + a]) * scale[a] + centre[a]
+    offset += 3 * k
+    wp = params[offset : offset + 6 * k * width].reshape((6 * k, width))
+    offset += 6 * k * width
+    precision = wp @ h
+    for j in range(6 * k):
+        precision_out[j // 6, j % 6] = precision[j] + params[offset + j]
+    offset += 6 * k
+    wl = params[offset : offset + k * width].reshape((k, width))
+    offset += k * width
+    logits = wl @ h
+    peak = -1e300
+    for j in range(k):
+        logits[j] += params[offset + j]
+        peak = max(peak, logits[j])
     total = 0.0
     for j in range(k):
         weights_out[j] = math.exp(logits[j] - peak)
         total += weights_out[j]
     for j in range(k):
         weights_out[j] /= total
-    means = out_means[0] @ h + out_means[1]
-    for j in range(k):
-        for a in range(3):
-            means_out[j, a] = means[3 * j + a] * scale[a] + centre[a]
-    precision = out_prec[0] @ h + out_prec[1]
-    for j in range(6 * k):
-        precision_out[j // 6, j % 6] = precision[j]
 
 
 class FastGMM:
@@ -76,55 +79,40 @@ class FastGMM:
 
     def __init__(self, model: TrainedModel):
         net = model.network
-        linear = [m for m in net.trunk if hasattr(m, "weight")]
-        self._weights = tuple(m.weight.detach().double().numpy().copy() for m in linear)
-        self._biases = tuple(m.bias.detach().double().numpy().copy() for m in linear)
-
-        def pair(m):
-            return (
-                m.weight.detach().double().numpy().copy(),
-                m.bias.detach().double().numpy().copy(),
-            )
-
-        self._means, self._prec, self._logits = (
-            pair(net.means),
-            pair(net.precision),
-            pair(net.logits),
-        )
         norm = model.normalisation
-        self.centre, self.scale = norm.centre.copy(), norm.scale.copy()
-        self._lo = norm.limits[:, 0].copy()
-        self._span = (norm.limits[:, 1] - norm.limits[:, 0]).copy()
+        linear = [m for m in net.trunk if hasattr(m, "weight")]
+
+        def flat(m):
+            return [
+                m.weight.detach().double().numpy().ravel(),
+                m.bias.detach().double().numpy().ravel(),
+            ]
+
+        parts = [norm.limits[:, 0], norm.limits[:, 1] - norm.limits[:, 0], norm.centre, norm.scale]
+        for m in [*linear, net.means, net.precision, net.logits]:
+            parts += flat(m)
+        self._params = np.ascontiguousarray(np.concatenate(parts), dtype=np.float64)
         self.n_tendons = norm.limits.shape[0]
         self.components = net.components
-        width = max([self.n_tendons] + [w.shape[0] for w in self._weights])
-        self._h = (np.zeros(width), np.zeros(width))
+        self.scale = norm.scale.copy()
+        widths = [m.weight.shape[0] for m in linear]
+        self._layout = np.array(
+            [self.n_tendons, len(linear), self.components, *widths], dtype=np.int64
+        )
+        self._work = np.zeros((2, max([self.n_tendons, *widths])))
         self.weights = np.zeros(self.components)
         self.means = np.zeros((self.components, 3))
         self.precision = np.zeros((self.components, 6))
         self(np.zeros(self.n_tendons))  # compile (or load from the cache) now
 
     def __call__(self, displacements: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        x = np.asarray(displacements, dtype=np.float64)
+        x = displacements
+        if type(x) is not np.ndarray or x.dtype != np.float64:
+            x = np.asarray(x, dtype=np.float64)
         if x.shape != (self.n_tendons,):
             raise TdcrError(f"the model takes {self.n_tendons} displacements, got {x.size}")
         _forward(
-            x,
-            self._weights,
-            self._biases,
-            len(self._weights),
-            self._means,
-            self._prec,
-            self._logits,
-            self.centre,
-            self.scale,
-            self._lo,
-            self._span,
-            self._h[0],
-            self._h[1],
-            self.weights,
-            self.means,
-            self.precision,
+            x, self._params, self._layout, self._work, self.weights, self.means, self.precision
         )
         return self.weights, self.means, self.precision
 
