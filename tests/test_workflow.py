@@ -33,6 +33,21 @@ def test_dry_run_on_the_paper_config(tmp_path):
     assert "robot_model" in result.stdout
 
 
+def test_list_valued_settings_sweep_every_combination(tmp_path):
+    sweep = str(REPO / "config" / "sweep-example.yaml")
+    result = snakemake(
+        tmp_path, "models", "-n", "--configfile", str(REPO / "config" / "config.yaml"), sweep
+    )
+    assert result.returncode == 0, result.stderr
+    jobs = {
+        line.split()[0]: int(line.split()[1])
+        for line in result.stdout.splitlines()
+        if len(line.split()) == 2 and line.split()[1].isdigit()
+    }
+    assert jobs["train_model"] == 2 * 2 * 3  # hidden x learning_rate x K
+    assert "results/models/hidden-64_learning_rate-0.003/K7/model.pt" in result.stdout
+
+
 def test_lint_is_clean():
     result = subprocess.run(
         [*SNAKEMAKE, "--lint"], capture_output=True, text=True, timeout=120, cwd=REPO
