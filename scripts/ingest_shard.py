@@ -5,7 +5,7 @@ import os
 
 from tdcr_mdn.capture.raw import read_cameras_yaml, read_captures_csv
 from tdcr_mdn.ingest.shard import IngestOptions, ingest_shard
-from tdcr_mdn.io import write_json
+from tdcr_mdn.io import atomic_file, write_json
 from tdcr_mdn.workflow import job_log
 
 with job_log(snakemake) as log:
@@ -23,7 +23,6 @@ with job_log(snakemake) as log:
         stats.frames,
         stats.points_dropped_by_crop,
     )
-    tmp = snakemake.output.points + ".tmp"
-    points.to_parquet(tmp, index=False)
-    os.replace(tmp, snakemake.output.points)
+    with atomic_file(snakemake.output.points, "wb") as handle:
+        points.to_parquet(handle, index=False)
     write_json(snakemake.output.stats, {"shard": shard, **dataclasses.asdict(stats)})

@@ -5,7 +5,7 @@ import os
 import shutil
 
 from tdcr_mdn.figures.mdn import plot_fig4
-from tdcr_mdn.io import write_json
+from tdcr_mdn.io import atomic_file, write_json
 from tdcr_mdn.mdn.sweep import choose_model
 from tdcr_mdn.tracking import Tracker
 from tdcr_mdn.workflow import job_log
@@ -25,11 +25,12 @@ with job_log(snakemake) as log:
             )
         ]
     )
-    out = os.path.dirname(snakemake.output.model)
-    os.makedirs(out, exist_ok=True)
-    for name in ("model.pt", "model.json"):
-        shutil.copyfile(os.path.join(chosen, name), os.path.join(out, f".{name}.tmp"))
-        os.replace(os.path.join(out, f".{name}.tmp"), os.path.join(out, name))
+    for name, out in (
+        ("model.pt", snakemake.output.weights),
+        ("model.json", snakemake.output.model),
+    ):
+        with open(os.path.join(chosen, name), "rb") as source, atomic_file(out, "wb") as copy:
+            shutil.copyfileobj(source, copy)
     selection["model_folder"] = chosen
     selection["per_model"] = [
         {

@@ -15,9 +15,6 @@ place together, so a failure never leaves a partial dataset.
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +23,7 @@ import pandas as pd
 
 from tdcr_mdn.capture.protocol import displacement_columns
 from tdcr_mdn.errors import TdcrError
+from tdcr_mdn.io import atomic_folder
 
 FILES = ("configurations.parquet", "points.parquet", "dataset.json")
 
@@ -71,20 +69,10 @@ def write_dataset(
     metadata: dict[str, Any],
 ) -> None:
     """Write the three files into destination (a folder) atomically, replacing old ones."""
-    destination = Path(destination)
-    destination.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(dir=destination.parent, prefix=f".{destination.name}."))
-    try:
+    with atomic_folder(destination) as staging:
         configurations.to_parquet(staging / "configurations.parquet", index=False)
         points.to_parquet(staging / "points.parquet", index=False, compression="zstd")
         (staging / "dataset.json").write_text(json.dumps(metadata, indent=1) + "\n")
-        os.chmod(staging, 0o755)
-        if destination.exists():
-            shutil.rmtree(destination)
-        os.replace(staging, destination)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
 
 
 def read_dataset(folder: str | Path) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, Any]]:

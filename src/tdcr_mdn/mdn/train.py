@@ -13,9 +13,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
-import shutil
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -26,6 +23,7 @@ import numpy as np
 import torch
 
 from tdcr_mdn.errors import TdcrError
+from tdcr_mdn.io import atomic_folder
 from tdcr_mdn.mdn.data import (
     ConfigurationPoints,
     Normalisation,
@@ -267,29 +265,19 @@ def weight_statistics(
 
 def save_model(model: TrainedModel, folder: str | Path) -> None:
     """Write the model folder atomically (weights + model.json)."""
-    folder = Path(folder)
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}."))
-    try:
+    meta = {
+        "format": "tdcr-mdn model 1",
+        "n_tendons": model.n_tendons,
+        "components": model.settings.components,
+        "architecture": {"hidden": model.settings.hidden, "depth": model.settings.depth},
+        "normalisation": model.normalisation.to_json(),
+        "settings": asdict(model.settings),
+        "history": model.history,
+        "units": {"displacements": "m", "points": "m", "nll": "nats per point"},
+    }
+    with atomic_folder(folder) as staging:
         torch.save(model.network.state_dict(), staging / "model.pt")
-        meta = {
-            "format": "tdcr-mdn model 1",
-            "n_tendons": model.n_tendons,
-            "components": model.settings.components,
-            "architecture": {"hidden": model.settings.hidden, "depth": model.settings.depth},
-            "normalisation": model.normalisation.to_json(),
-            "settings": asdict(model.settings),
-            "history": model.history,
-            "units": {"displacements": "m", "points": "m", "nll": "nats per point"},
-        }
         (staging / "model.json").write_text(json.dumps(meta, indent=1) + "\n")
-        os.chmod(staging, 0o755)
-        if folder.exists():
-            shutil.rmtree(folder)
-        os.replace(staging, folder)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
 
 
 def load_model(folder: str | Path) -> TrainedModel:
