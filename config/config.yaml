@@ -44,9 +44,9 @@ train:
   components: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]
   hidden: 128
   depth: 3
-  learning_rate: 0.001
+  learning_rate: 0.003
   points_per_configuration: 256
-  batch_configurations: 64
+  batch_configurations: 32
   epochs: 150
   patience: 20
   validation_fraction: 0.1

@@ -242,7 +242,7 @@ properties:
         anyOf:
           - {type: number, exclusiveMinimum: 0}
           - {type: array, minItems: 1, items: {type: number, exclusiveMinimum: 0}}
-        default: 0.001
+        default: 0.003
       points_per_configuration:
         description: points sampled per configuration and step (a list sweeps it)
         anyOf:
@@ -254,7 +254,7 @@ properties:
         anyOf:
           - {type: integer, minimum: 1}
           - {type: array, minItems: 1, items: {type: integer, minimum: 1}}
-        default: 64
+        default: 32
       epochs:
         description: passes over the training configurations at most (a list sweeps it)
         anyOf:

@@ -40,9 +40,9 @@ class TrainSettings:
     components: int = 5
     hidden: int = 128
     depth: int = 3
-    learning_rate: float = 1e-3
+    learning_rate: float = 3e-3
     points_per_configuration: int = 256
-    batch_configurations: int = 64
+    batch_configurations: int = 32
     epochs: int = 200
     patience: int = 25
     validation_fraction: float = 0.1
