@@ -11,7 +11,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from tdcr_mdn.capture.protocol import displacement_columns
 from tdcr_mdn.errors import TdcrError
@@ -151,9 +150,3 @@ def validation_split(n: int, fraction: float, seed: int) -> tuple[np.ndarray, np
         )
     order = np.random.default_rng([seed, 0xFA1]).permutation(n)
     return np.sort(order[n_val:]), np.sort(order[:n_val])
-
-
-def points_frame(data: ConfigurationPoints) -> pd.DataFrame:
-    """The points with their config_id, as a table (for figures)."""
-    ids = np.repeat(data.config_ids, data.count)
-    return pd.DataFrame({"config_id": ids, **{c: data.points[:, i] for i, c in enumerate("xyz")}})
