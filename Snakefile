@@ -5,6 +5,7 @@
 #   snakemake --cores all raw                              # up to the raw recordings
 #   snakemake --cores all dataset                          # up to the processed dataset
 #   snakemake --cores all models                           # the MDN sweep, K chosen, Figs. 4-5
+#   snakemake --cores all timing                           # the MDN against the Cosserat rod
 #   snakemake --cores all benchmarks                       # speed benchmarks (not in `all`)
 #
 # One rule file per stage under workflow/rules/; common.smk validates the config first.
@@ -22,6 +23,7 @@ include: "workflow/rules/simulate.smk"
 include: "workflow/rules/raw.smk"
 include: "workflow/rules/ingest.smk"
 include: "workflow/rules/train.smk"
+include: "workflow/rules/timing.smk"
 include: "workflow/rules/benchmarks.smk"
 
 
@@ -32,3 +34,4 @@ rule all:
         rules.raw.input,
         rules.dataset.input,
         rules.models.input,
+        rules.timing.output,

@@ -52,6 +52,12 @@ train:
   validation_fraction: 0.1
   collapse_threshold: 0.01
 
+# Timing (Sec. 4): the chosen MDN and every model of the sweep against the Cosserat rod model
+timing:
+  configurations: 10000
+  warmup: 200
+  threads: null               # batched passes on the job's threads; single calls on one core
+
 mlflow:
   tracking_uri: null          # sqlite:///results/mlflow.db; or a server, or MLFLOW_TRACKING_URI
   experiment: tdcr-mdn-reproduction

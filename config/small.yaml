@@ -33,5 +33,7 @@ train:
   validation_fraction: 0.2
   fig5_samples: 2000
 
+timing: {configurations: 300, warmup: 20, block: 100, batched_repeats: 2}
+
 benchmarks:
   cosserat: {samples: 300, warmup: 20, path_step: 0.0005}

@@ -121,6 +121,20 @@ def test_small_config_end_to_end(tmp_path):
     assert len(history) >= 2 and sorted(h.step for h in history) == list(range(len(history)))
     assert {a.path for a in client.list_artifacts(parents[0].info.run_id)} >= {"figures"}
     assert [a.path for a in client.list_artifacts(children[0].info.run_id, "model")]
+    # timing: every model of the sweep against the Cosserat rod model, logged to the parent
+    timing = json.loads((results / "timing" / "timing.json").read_text())
+    assert timing["settings"]["configurations"] == 300 and timing["threads"]["batched"] == 2
+    assert [e["components"] for e in timing["sweep"]] == [1, 2, 3]
+    assert timing["chosen"] == f"default/K{selection['components']}"
+    table = pd.read_csv(results / "timing" / "timing.csv")
+    assert {"Cosserat rod, tension", "Cosserat rod, displacement warm"} <= set(table["method"])
+    assert (results / "figures" / "timing.png").stat().st_size > 20_000
+    parent = client.get_run(parents[0].info.run_id)
+    assert "timing.ratio_cosserat_tension_over_mdn_single" in parent.data.metrics
+    assert {a.path for a in client.list_artifacts(parents[0].info.run_id, "timing")} >= {
+        "timing/timing.png",
+        "timing/timing.json",
+    }
     # a second run has nothing to do
     again = snakemake(tmp_path, "all", "benchmarks", "-n", "--configfile", SMALL)
     assert "Nothing to be done" in again.stdout + again.stderr

@@ -279,6 +279,27 @@ properties:
         default: 0.01
         description: a component is collapsed when its weight stays below this on every test configuration
       fig5_samples: {type: integer, minimum: 1, default: 20000}
+  timing:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: the timing stage (Sec. 4), the learned models against the Cosserat rod model
+    properties:
+      configurations: {type: integer, minimum: 1, default: 10000, description: drawn uniformly inside the tendon limits}
+      warmup: {type: integer, minimum: 0, default: 200, description: calls per method not counted}
+      block: {type: integer, minimum: 1, default: 500, description: calls per method per round of the interleaving}
+      batch: {type: integer, minimum: 1, default: 64, description: configurations per batched call (besides all at once)}
+      batched_repeats: {type: integer, minimum: 1, default: 5, description: batched passes; the median is reported}
+      path_step:
+        type: number
+        exclusiveMinimum: 0
+        default: 0.0005
+        description: m per tendon between consecutive configurations of the warm-started path
+      threads:
+        type: [integer, "null"]
+        minimum: 1
+        default: null
+        description: torch threads of the batched passes; null = the job's threads (single calls use one)
   mlflow:
     type: object
     additionalProperties: false

@@ -1,0 +1,32 @@
+# Timing (the paper's Sec. 4): the learned models against the Cosserat rod model, side by side.
+
+
+rule timing:
+    """Per-call and batched times of every model of the sweep and of the Cosserat rod model, on
+    the same configurations, interleaved; the table, the chart, and the MLflow run."""
+    input:
+        robot=ROBOT_SPEC,
+        chosen="results/models/selection.json",
+        models=expand("results/models/{combo}/K{k}/model.json", combo=SWEEP, k=COMPONENTS),
+        weights=expand("results/models/{combo}/K{k}/model.pt", combo=SWEEP, k=COMPONENTS),
+        parent="results/mlflow/parent_run.json",
+    output:
+        report="results/timing/timing.json",
+        table="results/timing/timing.csv",
+        summary="results/timing/timing.txt",
+        figure="results/figures/timing.png",
+    params:
+        settings={**config["timing"], "seed": config["seed"]},
+    log:
+        "results/logs/timing.log",
+    benchmark:
+        "results/benchmarks/rules/timing.tsv"
+    # every core reserved, so that no other job shares the machine while it measures
+    threads: workflow.cores
+    resources:
+        mem_mb=3000,
+        runtime=10,
+    conda:
+        ENV
+    script:
+        "../../scripts/timing.py"
