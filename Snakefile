@@ -6,6 +6,7 @@
 #   snakemake --cores all dataset                          # up to the processed dataset
 #   snakemake --cores all models                           # the MDN sweep, K chosen, Figs. 4-5
 #   snakemake --cores all timing                           # the MDN against the Cosserat rod
+#   snakemake --cores all ik                               # inverse kinematics, Figs. 8-9
 #   snakemake --cores all benchmarks                       # speed benchmarks (not in `all`)
 #
 # One rule file per stage under workflow/rules/; common.smk validates the config first.
@@ -24,6 +25,7 @@ include: "workflow/rules/raw.smk"
 include: "workflow/rules/ingest.smk"
 include: "workflow/rules/train.smk"
 include: "workflow/rules/timing.smk"
+include: "workflow/rules/ik.smk"
 include: "workflow/rules/benchmarks.smk"
 
 
@@ -35,3 +37,4 @@ rule all:
         rules.dataset.input,
         rules.models.input,
         rules.timing.output,
+        rules.ik.output,

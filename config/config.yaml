@@ -58,6 +58,13 @@ timing:
   warmup: 200
   threads: null               # batched passes on the job's threads; single calls on one core
 
+# Inverse kinematics (Sec. 6): Eq. 11 on every test configuration, against two baselines
+ik:
+  cases: null                 # all test configurations
+  points: 500
+  sweep_starts: 1
+  random_starts: 1
+
 mlflow:
   tracking_uri: null          # sqlite:///results/mlflow.db; or a server, or MLFLOW_TRACKING_URI
   experiment: tdcr-mdn-reproduction

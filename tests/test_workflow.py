@@ -135,6 +135,18 @@ def test_small_config_end_to_end(tmp_path):
         "timing/timing.png",
         "timing/timing.json",
     }
+    # inverse kinematics over the test set, against the baselines, in MLflow
+    cases = pd.read_csv(results / "ik" / "cases.csv")
+    assert sorted(cases["config_id"]) == sorted(
+        configurations.loc[configurations["split"] == "test", "config_id"]
+    )
+    ik = json.loads((results / "ik" / "summary.json").read_text())
+    assert set(ik["methods"]) == {"ik", "nearest", "tip_ik", "true"}
+    assert ik["methods"]["ik"]["median_nll"] <= ik["methods"]["nearest"]["median_nll"]
+    for figure in ("fig8_ik_nll.png", "fig9_ik_geometry.png"):
+        assert (results / "figures" / figure).stat().st_size > 20_000
+    parent = client.get_run(parents[0].info.run_id)
+    assert "ik.ik.median_tip_error_mm" in parent.data.metrics
     # a second run has nothing to do
     again = snakemake(tmp_path, "all", "benchmarks", "-n", "--configfile", SMALL)
     assert "Nothing to be done" in again.stdout + again.stderr

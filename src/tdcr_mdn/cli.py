@@ -145,6 +145,21 @@ def _gmm(args: argparse.Namespace) -> int:
     return 0
 
 
+def _ik(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from tdcr_mdn.ik import IKSettings, LikelihoodIK, read_cloud
+    from tdcr_mdn.mdn.train import load_model
+
+    points = read_cloud(args.points)
+    model = load_model(args.model)
+    solver = LikelihoodIK(model, IKSettings(seed=args.seed))
+    solution = solver.solve(points, rng=np.random.default_rng(args.seed))
+    json.dump(solution.to_json(), sys.stdout, indent=1)
+    sys.stdout.write("\n")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tdcr-mdn",
@@ -237,6 +252,23 @@ def build_parser() -> argparse.ArgumentParser:
     gm.add_argument("--model", required=True, metavar="MODEL_DIR")
     gm.add_argument("--displacements", required=True, type=_number_list, metavar="D1,D2,...")
     gm.set_defaults(handler=_gmm)
+
+    ik = commands.add_parser(
+        "ik",
+        help="inverse kinematics: the displacements that best explain a point cloud (JSON)",
+        description=(
+            "Find the tendon displacements within the model's limits that maximise the "
+            "likelihood of the desired points (m, robot base frame) under the model's GMM "
+            "(Eq. 11; SLSQP from several starts) and print JSON "
+            '{"displacements": [m, ...], "nll": nats per point, "iterations": n}.'
+        ),
+    )
+    ik.add_argument("--model", required=True, metavar="MODEL_DIR")
+    ik.add_argument(
+        "--points", required=True, metavar="CLOUD.ply", help="desired cloud (.ply/.pcd/.xyz/.npy)"
+    )
+    ik.add_argument("--seed", type=int, default=0, help="seed of the starts and subsampling")
+    ik.set_defaults(handler=_ik)
     return parser
 
 

@@ -8,8 +8,12 @@ wheel first (a system libusb is preferred when present); import the two through 
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
+import os
+import sys
+from collections.abc import Iterator
 from functools import cache
 from types import ModuleType
 
@@ -44,3 +48,18 @@ def import_pyrealsense2() -> ModuleType:
     import pyrealsense2
 
     return pyrealsense2
+
+
+@contextlib.contextmanager
+def silenced_native_stderr() -> Iterator[None]:
+    """Send what native code writes to file descriptor 2 (e.g. open3d's PLY parser printing
+    "RPly: Invalid file format") to /dev/null meanwhile; our own errors say it better."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)

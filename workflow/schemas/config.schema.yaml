@@ -300,6 +300,24 @@ properties:
         minimum: 1
         default: null
         description: torch threads of the batched passes; null = the job's threads (single calls use one)
+  ik:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: inverse kinematics by likelihood (Sec. 6, Eq. 11) over the test configurations
+    properties:
+      cases: {type: [integer, "null"], minimum: 1, default: null, description: test configurations to solve (null = all)}
+      points: {type: integer, minimum: 1, default: 500, description: desired points the optimiser uses (a seeded subsample)}
+      coarse_candidates: {type: integer, minimum: 1, default: 256, description: configurations of the batched sweep that seeds the starts}
+      coarse_points: {type: integer, minimum: 1, default: 100, description: desired points the sweep scores}
+      sweep_starts: {type: integer, minimum: 0, default: 1, description: SLSQP starts from the best of the sweep}
+      random_starts: {type: integer, minimum: 0, default: 1, description: SLSQP starts drawn at random (the nearest training configuration is one more)}
+      max_iterations: {type: integer, minimum: 1, default: 100, description: SLSQP iterations per start at most}
+      tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-6, description: SLSQP ftol, nats per point}
+      chamfer_samples: {type: integer, minimum: 1, default: 2000, description: GMM samples (and desired points) of the Chamfer distance}
+      nearest_points: {type: integer, minimum: 1, default: 256, description: points per cloud of the nearest-training baseline}
+      nearest_shortlist: {type: integer, minimum: 1, default: 32, description: training clouds compared exactly by Chamfer distance}
+      fig9_samples: {type: integer, minimum: 1, default: 4000}
   mlflow:
     type: object
     additionalProperties: false

@@ -1,0 +1,279 @@
+"""Inverse kinematics: closed-form answers on models whose GMM is a known function of d, the
+gradient against autograd, limits, clouds outside the workspace, bad input, the evaluation
+with its baselines, and the `tdcr-mdn ik` command."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from conftest import PAPER_ROBOT
+from torch import nn
+
+from tdcr_mdn.errors import TdcrError
+from tdcr_mdn.figures.ik import plot_fig8, plot_fig9
+from tdcr_mdn.ik import (
+    IKSettings,
+    LikelihoodIK,
+    SimulatedRobot,
+    SimulatedTruth,
+    chamfer_distance,
+    check_cloud,
+    evaluate_ik,
+    geometric_errors,
+    read_cloud,
+    summarise_ik,
+)
+from tdcr_mdn.io import write_ply
+from tdcr_mdn.mdn.data import ConfigurationPoints, Normalisation
+from tdcr_mdn.mdn.model import MixtureDensityNetwork
+from tdcr_mdn.mdn.train import TrainedModel, TrainSettings, save_model
+
+LIMITS = np.array([[-0.01, 0.04], [-0.02, 0.02]])
+SIGMA = 0.05  # normalised units (= m here: the normalisation is the identity)
+
+
+class LinearGaussian(nn.Module):
+    """A GMM that is a known function of the scaled input z: one isotropic Gaussian of
+    standard deviation SIGMA with mean A z + c, A with orthogonal columns."""
+
+    def __init__(self):
+        super().__init__()
+        self.a = nn.Parameter(torch.tensor([[0.1, 0.0], [0.0, 0.05], [0.0, 0.0]]))
+        self.c = nn.Parameter(torch.tensor([0.0, 0.0, 0.1]))
+        self.components = 1
+
+    def forward(self, z):
+        means = (z @ self.a.T + self.c)[:, None, :]
+        u = torch.zeros(len(z), 1, 6, dtype=z.dtype)
+        u[..., 0:3] = -np.log(SIGMA)
+        return torch.zeros(len(z), 1, dtype=z.dtype), means, u
+
+
+def linear_model() -> TrainedModel:
+    return TrainedModel(
+        LinearGaussian(),
+        Normalisation(LIMITS, np.zeros(3), np.ones(3)),
+        TrainSettings(components=1),
+        {},
+    )
+
+
+def closed_form(model: TrainedModel, points: np.ndarray) -> np.ndarray:
+    """The maximum-likelihood z of the linear Gaussian within [-1, 1]: the least-squares
+    solution of A z = mean(x) - c, clipped (exact, since A's columns are orthogonal)."""
+    a = model.network.a.detach().double().numpy()
+    c = model.network.c.detach().double().numpy()
+    z, *_ = np.linalg.lstsq(a, points.mean(axis=0) - c, rcond=None)
+    return np.clip(z, -1, 1)
+
+
+def draw(model: TrainedModel, z: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
+    a = model.network.a.detach().double().numpy()
+    c = model.network.c.detach().double().numpy()
+    return np.random.default_rng(seed).normal(a @ z + c, SIGMA, size=(n, 3))
+
+
+@pytest.mark.parametrize("z_true", [[0.3, -0.4], [-0.9, 0.8], [0.0, 0.0]])
+def test_ik_recovers_the_configuration_of_a_known_gmm(z_true):
+    model = linear_model()
+    solver = LikelihoodIK(model, IKSettings(points=2000, tolerance=1e-10))
+    cloud = draw(model, np.array(z_true), 2000)
+    solution = solver.solve(cloud)
+    expected = solver.displacements(closed_form(model, cloud))
+    np.testing.assert_allclose(solution.displacements, expected, atol=1e-6)
+    # and that is the true configuration up to the sampling noise (about 0.3-0.5 mm here)
+    np.testing.assert_allclose(solution.displacements, solver.displacements(z_true), atol=2e-3)
+    # the reported NLL is that of the Gaussian itself, in nats per point
+    a, c = model.network.a.detach().double().numpy(), model.network.c.detach().double().numpy()
+    mean = a @ closed_form(model, cloud) + c
+    reference = 1.5 * np.log(2 * np.pi * SIGMA**2) + ((cloud - mean) ** 2).sum(1).mean() / (
+        2 * SIGMA**2
+    )
+    assert solution.nll == pytest.approx(reference, rel=1e-9)
+    assert solution.iterations >= 1 and len(solution.starts) == 2  # best of the sweep, random
+
+
+def test_limits_are_respected_and_far_clouds_get_the_best_feasible_answer():
+    model = linear_model()
+    solver = LikelihoodIK(model)
+    beyond = draw(model, np.array([1.8, -0.5]), 500)  # tendon 1 would need more than its limit
+    solution = solver.solve(beyond)
+    assert np.all(solution.displacements >= LIMITS[:, 0]) and np.all(
+        solution.displacements <= LIMITS[:, 1]
+    )
+    np.testing.assert_allclose(
+        solution.displacements, solver.displacements(closed_form(model, beyond)), atol=1e-5
+    )
+    assert solution.displacements[0] == pytest.approx(LIMITS[0, 1])
+    far = np.random.default_rng(1).normal([5.0, -3.0, 8.0], 0.01, size=(300, 3))  # metres away
+    solution = solver.solve(far)
+    assert np.all(np.isfinite(solution.displacements)) and np.isfinite(solution.nll)
+    np.testing.assert_allclose(
+        solution.displacements, solver.displacements(closed_form(model, far)), atol=1e-5
+    )
+
+
+def test_the_objective_gradient_is_autograd_through_the_whole_model():
+    torch.manual_seed(0)
+    network = MixtureDensityNetwork(2, 3, hidden=16, depth=2)
+    with torch.no_grad():
+        for parameter in network.parameters():
+            parameter.add_(0.3 * torch.randn_like(parameter))
+    model = TrainedModel(
+        network,
+        Normalisation(LIMITS, np.array([0.0, 0.0, 0.1]), np.array([0.05, 0.05, 0.04])),
+        TrainSettings(components=3, hidden=16, depth=2),
+        {},
+    )
+    solver = LikelihoodIK(model)
+    points = model.normalisation.points(np.random.default_rng(0).normal(0, 0.05, (300, 3)))
+    for z in np.random.default_rng(1).uniform(-1, 1, (4, 2)):
+        value, gradient = solver.objective(z, points)
+        zt = torch.tensor(z[None], requires_grad=True)
+        reference = solver._mean_nll(zt, torch.as_tensor(points))[0]
+        (expected,) = torch.autograd.grad(reference, zt)
+        assert value == pytest.approx(reference.item(), rel=1e-12)
+        np.testing.assert_allclose(gradient, expected[0].numpy(), rtol=1e-9, atol=1e-12)
+        step = 1e-6 * np.eye(2)
+        numeric = [
+            (solver.objective(z + h, points)[0] - solver.objective(z - h, points)[0]) / 2e-6
+            for h in step
+        ]
+        np.testing.assert_allclose(gradient, numeric, rtol=1e-4, atol=1e-6)
+
+
+def test_bad_clouds_give_clear_errors(tmp_path):
+    with pytest.raises(TdcrError, match="empty"):
+        check_cloud(np.zeros((0, 3)), "c.ply")
+    with pytest.raises(TdcrError, match=r"c.ply: 1 of 3 points are not finite \(first: row 1\)"):
+        check_cloud(np.array([[0, 0, 0], [np.nan, 0, 0], [1, 1, 1]]), "c.ply")
+    with pytest.raises(TdcrError, match=r"expected \(N, 3\)"):
+        check_cloud(np.zeros((4, 2)), "c.ply")
+    with pytest.raises(TdcrError, match="no such file"):
+        read_cloud(tmp_path / "missing.ply")
+    text = tmp_path / "notes.ply"
+    text.write_text("this is not a point cloud\n")
+    with pytest.raises(TdcrError, match=r"notes\.ply: no points read"):
+        read_cloud(text)
+    (tmp_path / "x.csv").write_text("1,2,3\n")
+    with pytest.raises(TdcrError, match=r"x\.csv: not a point-cloud file"):
+        read_cloud(tmp_path / "x.csv")
+    np.save(tmp_path / "flat.npy", np.zeros((5, 2)))
+    with pytest.raises(TdcrError, match=r"flat.npy: expected \(N, 3\)"):
+        read_cloud(tmp_path / "flat.npy")
+    cloud = np.random.default_rng(0).normal(size=(20, 3))
+    write_ply(tmp_path / "ok.ply", cloud)
+    np.testing.assert_allclose(read_cloud(tmp_path / "ok.ply"), cloud.astype(np.float32))
+
+
+def test_chamfer_and_geometric_errors_have_their_closed_forms():
+    a = np.random.default_rng(0).normal(size=(200, 3))
+    assert chamfer_distance(a, a) == 0.0
+    assert chamfer_distance(np.zeros((1, 3)), np.array([[3.0, 4.0, 0.0]])) == pytest.approx(5.0)
+    backbones = np.random.default_rng(1).normal(size=(4, 11, 3))
+    shift = np.array([0.003, -0.004, 0.0])  # 5 mm everywhere
+    errors = geometric_errors(backbones + shift, backbones)
+    assert errors == pytest.approx({"tip_error_mm": 5.0, "backbone_error_mm": 5.0})
+
+
+def random_model(n_tendons: int, components: int, limits: np.ndarray) -> TrainedModel:
+    torch.manual_seed(1)
+    return TrainedModel(
+        MixtureDensityNetwork(n_tendons, components, hidden=16, depth=2),
+        Normalisation(limits, np.array([0.0, 0.0, 0.1]), np.array([0.05, 0.05, 0.05])),
+        TrainSettings(components=components, hidden=16, depth=2),
+        {},
+    )
+
+
+def test_the_evaluation_reports_every_method_and_its_figures(tmp_path):
+    """Three test configurations of the paper's robot with a simulator's truth: the true
+    configuration driven with the same random draws reproduces the truth exactly, and every
+    method's row has its metrics."""
+    effects = {
+        "play_max": 0.0004,
+        "operators": 4,
+        "capstan_loss": 0.005,
+        "slip_std": 4e-5,
+        "pretension_std": 5e-5,
+        "gravity": [0.0, 0.0, -9.80665],
+    }
+    robot = SimulatedRobot(PAPER_ROBOT, effects)
+    limits = robot.rod.spec.displacement_limits
+    rng = np.random.default_rng(0)
+    configurations = rng.uniform(0.0, 0.02, size=(7, 4))
+    truth, clouds = {}, []
+    for c, d in enumerate(configurations):
+        starts = rng.uniform(limits[:, 0], limits[:, 1], size=(2, 4))
+        backbones = robot.drive(d, starts, seed=c)
+        truth[c] = SimulatedTruth(starts, backbones)
+        clouds.append(backbones.reshape(-1, 3) + rng.normal(0, 0.002, (2 * 41, 3)))
+    counts = np.array([len(x) for x in clouds])
+    data = ConfigurationPoints(
+        np.arange(7),
+        configurations,
+        np.concatenate(clouds).astype(np.float32),
+        np.concatenate([[0], np.cumsum(counts)[:-1]]),
+        counts,
+    )
+    test, train = data.subset(np.arange(3)), data.subset(np.arange(3, 7))
+    model = random_model(4, 2, limits)
+    settings = IKSettings(points=50, coarse_candidates=16, chamfer_samples=100)
+    rows = evaluate_ik(model, test, train, settings, robot, truth, nearest_points=50)
+    table = pd.DataFrame(rows)
+    assert list(table["config_id"]) == [0, 1, 2]
+    np.testing.assert_array_equal(table["true_tip_error_mm"], 0.0)
+    np.testing.assert_array_equal(table["true_displacement_error_mm"], 0.0)
+    for method in ("ik", "nearest", "tip_ik", "true"):
+        for metric in ("nll", "displacement_error_mm", "chamfer_mm", "tip_error_mm"):
+            assert table[f"{method}_{metric}"].notna().all(), (method, metric)
+    solutions = table[["ik_d1", "ik_d2", "ik_d3", "ik_d4"]].to_numpy()
+    assert np.all((solutions >= limits[:, 0]) & (solutions <= limits[:, 1]))
+    # the MDN IK minimises the NLL it reports: no other method scores better under the model
+    assert np.all(table["ik_nll"] <= table[["nearest_nll", "true_nll"]].min(axis=1) + 1e-6)
+    summary = summarise_ik(rows)
+    assert set(summary["methods"]) == {"ik", "nearest", "tip_ik", "true"}
+    assert summary["methods"]["true"]["median_tip_error_mm"] == 0.0
+    json.dumps(summary)
+    plot_fig8(table, str(tmp_path / "fig8.png"))
+    shown = plot_fig9(model, test, table, str(tmp_path / "fig9.png"), 200, 0)
+    assert [s["quantile"] for s in shown] == [0.0, 50.0, 100.0]  # 3 cases: 0/25->0, 50, 75/100
+    for name in ("fig8.png", "fig9.png"):
+        assert (tmp_path / name).stat().st_size > 20_000
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "tdcr_mdn.cli", *args], capture_output=True, text=True, timeout=120
+    )
+
+
+def test_the_ik_command_prints_its_json_contract(tmp_path):
+    model = random_model(2, 2, LIMITS)
+    save_model(model, tmp_path / "model")
+    cloud = np.random.default_rng(0).normal([0.0, 0.0, 0.1], 0.03, size=(300, 3))
+    write_ply(tmp_path / "cloud.ply", cloud)
+    result = run_cli(
+        "ik", "--model", str(tmp_path / "model"), "--points", str(tmp_path / "cloud.ply")
+    )
+    assert result.returncode == 0, result.stderr
+    answer = json.loads(result.stdout)
+    assert set(answer) == {"displacements", "nll", "iterations"}
+    assert len(answer["displacements"]) == 2 and isinstance(answer["iterations"], int)
+    assert np.all(np.array(answer["displacements"]) >= LIMITS[:, 0])
+    assert np.all(np.array(answer["displacements"]) <= LIMITS[:, 1])
+    expected = LikelihoodIK(model).nll(np.array(answer["displacements"]), cloud.astype(np.float32))
+    assert answer["nll"] == pytest.approx(expected, rel=1e-6)
+    (tmp_path / "bad.ply").write_text("ply\nnonsense\n")
+    bad = run_cli("ik", "--model", str(tmp_path / "model"), "--points", str(tmp_path / "bad.ply"))
+    assert bad.returncode == 2 and bad.stdout == ""
+    message = "no points read (not a point cloud, or an empty one)"
+    assert bad.stderr.strip().splitlines() == [
+        f"tdcr-mdn: error: {tmp_path / 'bad.ply'}: {message}"
+    ]

@@ -1,0 +1,37 @@
+# Inverse kinematics by likelihood (the paper's Sec. 6, Eq. 11, Figs. 8-9) over the test set.
+
+
+rule ik:
+    """Eq. 11 on every test configuration against the baselines; Figs. 8 and 9; MLflow."""
+    input:
+        model="results/models/chosen/model.json",
+        weights="results/models/chosen/model.pt",
+        configurations="results/dataset/configurations.parquet",
+        points="results/dataset/points.parquet",
+        metadata="results/dataset/dataset.json",
+        parent="results/mlflow/parent_run.json",
+        robot=ROBOT_SPEC,
+        # the simulator's truth, for the errors of the robot driven to the answers
+        captures=f"{RAW_DIR}/captures.csv" if SIMULATE else [],
+        truth=expand("results/sim/truth/shard{shard}.npz", shard=SHARDS) if SIMULATE else [],
+    output:
+        cases="results/ik/cases.csv",
+        summary="results/ik/summary.json",
+        fig8="results/figures/fig8_ik_nll.png",
+        fig9="results/figures/fig9_ik_geometry.png",
+    params:
+        settings=config["ik"],
+        robot_effects=config["simulation"]["robot_effects"],
+        seed=config["seed"],
+    log:
+        "results/logs/ik.log",
+    benchmark:
+        "results/benchmarks/rules/ik.tsv"
+    threads: 2
+    resources:
+        mem_mb=6000,
+        runtime=20,
+    conda:
+        ENV
+    script:
+        "../../scripts/ik.py"
