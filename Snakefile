@@ -7,6 +7,7 @@
 #   snakemake --cores all models                           # the MDN sweep, K chosen, Figs. 4-5
 #   snakemake --cores all timing                           # the MDN against the Cosserat rod
 #   snakemake --cores all ik                               # inverse kinematics, Figs. 8-9
+#   snakemake --cores all planning                         # collision bound, BO, Figs. 6-7
 #   snakemake --cores all benchmarks                       # speed benchmarks (not in `all`)
 #
 # One rule file per stage under workflow/rules/; common.smk validates the config first.
@@ -26,6 +27,7 @@ include: "workflow/rules/ingest.smk"
 include: "workflow/rules/train.smk"
 include: "workflow/rules/timing.smk"
 include: "workflow/rules/ik.smk"
+include: "workflow/rules/planning.smk"
 include: "workflow/rules/benchmarks.smk"
 
 
@@ -38,3 +40,4 @@ rule all:
         rules.models.input,
         rules.timing.output,
         rules.ik.output,
+        rules.planning.output,

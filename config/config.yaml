@@ -65,6 +65,20 @@ ik:
   sweep_starts: 1
   random_starts: 1
 
+# Planning (Sec. 5): PRM in tendon space, the collision bound (Eq. 8-10), Bayesian optimisation
+planning:
+  environment:
+    mesh: null                # the generated chest cavity; or a mesh file (STL/OBJ/PLY, m) ...
+    free_space: inside        # ... with inside (a cavity) or outside (obstacles) free
+    base_pose: {position: [0.0, 0.0, 0.0], rotation_deg: [0.0, 0.0, 0.0]}
+    cavity: {seed: 0}
+  start: [0.03, 0.0, 0.0, 0.0]
+  goal: [0.0, 0.0, 0.03, 0.0]
+  prm: {nodes: 400, neighbours: 10, resolution: 0.002}
+  states: 30
+  monte_carlo: {samples_per_state: 20000, confidence: 0.95}
+  optimisation: {iterations: 50, candidates: 64, neighbourhood: 0.006}
+
 mlflow:
   tracking_uri: null          # sqlite:///results/mlflow.db; or a server, or MLFLOW_TRACKING_URI
   experiment: tdcr-mdn-reproduction

@@ -37,5 +37,12 @@ timing: {configurations: 300, warmup: 20, block: 100, batched_repeats: 2}
 
 ik: {points: 200, coarse_candidates: 64, chamfer_samples: 500, nearest_points: 64, fig9_samples: 500}
 
+planning:
+  prm: {nodes: 60, neighbours: 8}
+  states: 8
+  monte_carlo: {samples_per_state: 2000}
+  optimisation: {iterations: 5, candidates: 16}
+  fig6_samples: 500
+
 benchmarks:
   cosserat: {samples: 300, warmup: 20, path_step: 0.0005}

@@ -147,6 +147,16 @@ def test_small_config_end_to_end(tmp_path):
         assert (results / "figures" / figure).stat().st_size > 20_000
     parent = client.get_run(parents[0].info.run_id)
     assert "ik.ik.median_tip_error_mm" in parent.data.metrics
+    # planning: the nominal and optimised trajectories, the bound checked by Monte Carlo
+    planning = json.loads((results / "planning" / "planning.json").read_text())
+    for name in ("nominal", "optimised"):
+        assert planning[name]["bound_holds"]
+        assert len(planning["trajectories"][name]["states"]) == 8
+    assert planning["optimised"]["bound"] <= planning["nominal"]["bound"]
+    assert len(pd.read_csv(results / "planning" / "optimisation.csv")) == 5
+    for figure in ("fig6_environment.png", "fig7_collision_bound.png"):
+        assert (results / "figures" / figure).stat().st_size > 20_000
+    assert "planning.nominal_bound" in client.get_run(parents[0].info.run_id).data.metrics
     # a second run has nothing to do
     again = snakemake(tmp_path, "all", "benchmarks", "-n", "--configfile", SMALL)
     assert "Nothing to be done" in again.stdout + again.stderr

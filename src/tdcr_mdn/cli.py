@@ -160,6 +160,26 @@ def _ik(args: argparse.Namespace) -> int:
     return 0
 
 
+def _collision_probability(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from tdcr_mdn.planning.collision import monte_carlo_state, read_gmm_json, state_bound
+    from tdcr_mdn.planning.environment import load_environment
+
+    gmm = read_gmm_json(args.gmm)
+    environment = load_environment(args.mesh, args.free_space, None, check_base=False)
+    bound, per_component = state_bound(gmm, environment, args.ball_radius)
+    answer = {"bound": bound, "per_component": per_component.tolist(), "monte_carlo": None}
+    if args.samples > 0:
+        rng = np.random.default_rng(args.seed)
+        mc = monte_carlo_state(gmm, environment, args.samples, rng)
+        answer["monte_carlo"] = mc.estimate
+        answer["monte_carlo_interval"] = [mc.low, mc.high]
+    json.dump(answer, sys.stdout, indent=1)
+    sys.stdout.write("\n")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tdcr-mdn",
@@ -269,6 +289,31 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ik.add_argument("--seed", type=int, default=0, help="seed of the starts and subsampling")
     ik.set_defaults(handler=_ik)
+
+    cp = commands.add_parser(
+        "collision-probability",
+        help="bound on the probability that a GMM's points leave free space (JSON)",
+        description=(
+            "The bound of Eq. 9 (after Patil et al.) on the probability that a point of the "
+            "Gaussian mixture in GMM.json (the format `tdcr-mdn gmm` prints: weights, means, "
+            "covariances in m) lies outside free space of the watertight MESH (same frame, m), "
+            'and a Monte Carlo estimate; prints {"bound", "per_component", "monte_carlo"}.'
+        ),
+    )
+    cp.add_argument("--gmm", required=True, metavar="GMM.json")
+    cp.add_argument("--mesh", required=True, metavar="MESH", help="STL, OBJ or PLY, metres")
+    cp.add_argument(
+        "--free-space",
+        choices=["inside", "outside"],
+        default="inside",
+        help="free space inside the mesh (a cavity) or outside it (obstacles); default inside",
+    )
+    cp.add_argument(
+        "--samples", type=int, default=100_000, help="Monte Carlo samples (0: none; default 1e5)"
+    )
+    cp.add_argument("--ball-radius", type=float, default=6.0, help=argparse.SUPPRESS)
+    cp.add_argument("--seed", type=int, default=0)
+    cp.set_defaults(handler=_collision_probability)
     return parser
 
 

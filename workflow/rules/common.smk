@@ -71,3 +71,10 @@ try:
     COMPONENTS = components_list(config["train"])
 except TdcrError as error:
     raise WorkflowError(str(error)) from None
+
+# the planning environment: a user's mesh file, or None for the generated chest cavity
+PLANNING_MESH = config["planning"]["environment"]["mesh"]
+if PLANNING_MESH is not None:
+    PLANNING_MESH = repo_path(PLANNING_MESH)
+    if not Path(PLANNING_MESH).is_file():
+        raise WorkflowError(f"planning.environment.mesh: {PLANNING_MESH} is not a file")

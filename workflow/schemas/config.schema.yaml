@@ -318,6 +318,71 @@ properties:
       nearest_points: {type: integer, minimum: 1, default: 256, description: points per cloud of the nearest-training baseline}
       nearest_shortlist: {type: integer, minimum: 1, default: 32, description: training clouds compared exactly by Chamfer distance}
       fig9_samples: {type: integer, minimum: 1, default: 4000}
+  planning:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: planning under kinematic uncertainty (Sec. 5, Figs. 6-7)
+    properties:
+      environment:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          mesh: {type: [string, "null"], default: null, description: "a mesh file (STL/OBJ/PLY, m); null = the generated chest cavity"}
+          free_space: {enum: [inside, outside], default: inside, description: for a mesh file, inside (a cavity) or outside (obstacles)}
+          base_pose:
+            type: object
+            additionalProperties: false
+            default: {}
+            description: the robot's base in the mesh's frame
+            properties:
+              position: {type: array, items: {type: number}, minItems: 3, maxItems: 3, default: [0.0, 0.0, 0.0], description: m}
+              rotation_deg: {type: array, items: {type: number}, minItems: 3, maxItems: 3, default: [0.0, 0.0, 0.0], description: extrinsic XYZ Euler angles, degrees}
+          cavity:
+            type: object
+            additionalProperties: false
+            default: {}
+            description: the generated chest cavity (tdcr_mdn.planning.environment.CavitySettings), robot base frame, m
+            properties:
+              seed: {type: integer, default: 0}
+              semi_axes: {type: array, items: {type: number, exclusiveMinimum: 0}, minItems: 3, maxItems: 3, default: [0.11, 0.11, 0.16]}
+              centre: {type: array, items: {type: number}, minItems: 3, maxItems: 3, default: [0.0, 0.0, 0.08]}
+              lung_direction: {type: array, items: {type: number}, minItems: 3, maxItems: 3, default: [0.0, -1.0, 0.6]}
+              lung_bulge: {type: number, minimum: 0, default: 0.09}
+              lung_width: {type: number, exclusiveMinimum: 0, default: 0.4, description: rad}
+              rib_height: {type: number, minimum: 0, default: 0.012}
+              rib_spacing: {type: number, exclusiveMinimum: 0, default: 0.03}
+              subdivisions: {type: integer, minimum: 1, maximum: 6, default: 4, description: "icosphere subdivisions: 20 * 4^n triangles"}
+      start: {type: array, items: {type: number}, minItems: 1, default: [0.03, 0.0, 0.0, 0.0], description: start configuration, m}
+      goal: {type: array, items: {type: number}, minItems: 1, default: [0.0, 0.0, 0.03, 0.0], description: goal configuration, m}
+      prm:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          nodes: {type: integer, minimum: 1, default: 400}
+          neighbours: {type: integer, minimum: 1, default: 10}
+          resolution: {type: number, exclusiveMinimum: 0, default: 0.002, description: m per tendon between checked configurations of an edge}
+      states: {type: integer, minimum: 2, default: 30, description: states of the discretised trajectory}
+      ball_radius: {type: number, exclusiveMinimum: 0, default: 6.0, description: whitened radius beyond which triangles are left out (its chi-square tail is added)}
+      monte_carlo:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          samples_per_state: {type: integer, minimum: 1, default: 20000}
+          confidence: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.95}
+      optimisation:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          iterations: {type: integer, minimum: 0, default: 50}
+          candidates: {type: integer, minimum: 1, default: 64}
+          neighbourhood: {type: number, exclusiveMinimum: 0, default: 0.006, description: m per tendon, half-width of the candidates' box}
+          xi: {type: number, minimum: 0, default: 0.01, description: margin of improvement of PI, log-bound units}
+      fig6_samples: {type: integer, minimum: 1, default: 5000}
   mlflow:
     type: object
     additionalProperties: false

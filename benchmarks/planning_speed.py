@@ -1,0 +1,68 @@
+"""Benchmark: one state's collision bound (Eq. 9) on the default environment.
+
+    python benchmarks/planning_speed.py [--model results/models/default/K5] [--samples 500]
+
+Times, on one pinned core, the bound of --samples configurations drawn uniformly inside the
+limits (valid or not; an invalid component costs nothing) and of the valid ones alone, with
+the model's GMM from the compiled forward pass, in the generated chest cavity of the default
+config. Without --model it uses an untrained network of the paper-scale architecture with
+K = 5 (the bound's cost depends on K and the mesh, little on the weights). Target: <= 5 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
+
+from tdcr_mdn.mdn.data import Normalisation  # noqa: E402
+from tdcr_mdn.mdn.model import MixtureDensityNetwork  # noqa: E402
+from tdcr_mdn.mdn.train import TrainedModel, TrainSettings, load_model  # noqa: E402
+from tdcr_mdn.planning.environment import CavitySettings, chest_cavity  # noqa: E402
+from tdcr_mdn.planning.prm import ValidityChecker  # noqa: E402
+from tdcr_mdn.planning.stage import StateBound  # noqa: E402
+from tdcr_mdn.timing import machine_info, pin_to_one_core, time_calls  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--model")
+    parser.add_argument("--samples", type=int, default=500)
+    args = parser.parse_args(argv)
+    cpu = pin_to_one_core()
+    if args.model:
+        model = load_model(args.model)
+    else:
+        limits = np.array([[-0.01, 0.04]] * 4)
+        norm = Normalisation(limits, np.array([0.0, 0.0, 0.1]), np.array([0.03, 0.03, 0.05]))
+        model = TrainedModel(MixtureDensityNetwork(4, 5), norm, TrainSettings(components=5), {})
+    environment = chest_cavity(CavitySettings())
+    bound = StateBound(model, environment, 6.0)
+    rng = np.random.default_rng(0)
+    limits = model.normalisation.limits
+    configurations = rng.uniform(limits[:, 0], limits[:, 1], size=(args.samples + 20, len(limits)))
+    valid = configurations[ValidityChecker(model, environment).valid(configurations)]
+    every, _ = time_calls(bound, configurations, warmup=20)
+    report = {
+        "components": model.settings.components,
+        "triangles": len(environment.triangles),
+        "all_configurations": every.to_dict(),
+        "valid_fraction": len(valid) / len(configurations),
+        "target_ms": 5.0,
+        "pinned_cpu": cpu,
+        "machine": machine_info(),
+    }
+    if len(valid) > 20:
+        report["valid_configurations"] = time_calls(bound, valid, warmup=10)[0].to_dict()
+    print(json.dumps(report, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

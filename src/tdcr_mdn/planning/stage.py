@@ -1,0 +1,176 @@
+"""The planning stage: nominal trajectory by PRM, its bound and Monte Carlo check, Bayesian
+optimisation, and the same checks on the optimised trajectory."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from tdcr_mdn.mdn.fast import FastGMM
+from tdcr_mdn.mdn.train import TrainedModel
+from tdcr_mdn.planning.collision import (
+    DEFAULT_RADIUS,
+    GaussianMixture,
+    MonteCarlo,
+    monte_carlo_trajectory,
+    state_bound,
+    trajectory_bound,
+)
+from tdcr_mdn.planning.environment import Environment
+from tdcr_mdn.planning.optimise import OptimisationSettings, optimise_trajectory
+from tdcr_mdn.planning.prm import ValidityChecker, build_roadmap, discretise
+
+
+@dataclass(frozen=True)
+class PlanningSettings:
+    """start, goal: configurations (m); the PRM's nodes, neighbours and edge resolution (m per
+    tendon); states: N of the discretised trajectory; ball_radius: whitened radius of the
+    bound's construction; Monte Carlo samples per state and confidence."""
+
+    start: tuple[float, ...]
+    goal: tuple[float, ...]
+    nodes: int = 400
+    neighbours: int = 10
+    resolution: float = 0.002
+    states: int = 30
+    ball_radius: float = DEFAULT_RADIUS
+    samples_per_state: int = 20_000
+    confidence: float = 0.95
+    optimisation: OptimisationSettings = field(default_factory=OptimisationSettings)
+    seed: int = 0
+
+
+class StateBound:
+    """A state's bound (Eq. 9) from the compiled forward pass; 1 for an invalid state."""
+
+    def __init__(self, model: TrainedModel, environment: Environment, radius: float):
+        self.fast = FastGMM(model)
+        self.environment = environment
+        self.radius = radius
+        self.calls = 0
+        self.seconds = 0.0
+
+    def gmm(self, q: np.ndarray) -> GaussianMixture:
+        weights, means, u = self.fast(np.asarray(q, dtype=float))
+        return GaussianMixture.from_fast(weights, means, u, self.fast.scale)
+
+    def __call__(self, q: np.ndarray) -> float:
+        began = time.perf_counter()
+        value, _ = state_bound(self.gmm(q), self.environment, self.radius)
+        self.seconds += time.perf_counter() - began
+        self.calls += 1
+        return value
+
+
+def _tip(gmm: GaussianMixture) -> np.ndarray:
+    """A tip proxy for figures: the component mean farthest from the base, m."""
+    return gmm.means[int(np.argmax(np.linalg.norm(gmm.means, axis=1)))]
+
+
+def plan(
+    model: TrainedModel,
+    environment: Environment,
+    settings: PlanningSettings,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Everything the stage reports: the trajectories (states, per-state bounds and Monte
+    Carlo estimates), the optimisation history, the roadmap's size and the times."""
+    say = progress or (lambda message: None)
+    began = time.perf_counter()
+    rng = np.random.default_rng(settings.seed)
+    checker = ValidityChecker(model, environment)
+    start, goal = np.asarray(settings.start, float), np.asarray(settings.goal, float)
+    roadmap = build_roadmap(
+        checker, start, goal, settings.nodes, settings.neighbours, settings.resolution, rng, say
+    )
+    nominal = discretise(roadmap.nodes[roadmap.path], settings.states)
+    prm_seconds = time.perf_counter() - began
+    bound_of = StateBound(model, environment, settings.ball_radius)
+    nominal_bounds = np.array([bound_of(q) for q in nominal])
+    say(
+        f"nominal trajectory: {len(roadmap.path)} roadmap nodes, {settings.states} states, "
+        f"bound {trajectory_bound(nominal_bounds):.4f}"
+    )
+
+    def segment_valid(a: np.ndarray, b: np.ndarray) -> bool:
+        return bool(checker.segments_valid(a[None], b[None], settings.resolution)[0])
+
+    bo_began = time.perf_counter()
+    result = optimise_trajectory(
+        nominal,
+        nominal_bounds,
+        bound_of,
+        segment_valid,
+        checker.limits,
+        settings.optimisation,
+        say,
+    )
+    bo_seconds = time.perf_counter() - bo_began
+
+    def checked(states: np.ndarray) -> tuple[MonteCarlo, list[MonteCarlo]]:
+        return monte_carlo_trajectory(
+            [bound_of.gmm(q) for q in states],
+            environment,
+            settings.samples_per_state,
+            rng,
+            settings.confidence,
+        )
+
+    nominal_mc, nominal_states_mc = checked(nominal)
+    optimised_mc, optimised_states_mc = checked(result.states)
+    nominal_bound, optimised_bound = trajectory_bound(nominal_bounds), result.bound
+    say(
+        f"bound {nominal_bound:.4f} -> {optimised_bound:.4f}; Monte Carlo "
+        f"{nominal_mc.estimate:.4f} -> {optimised_mc.estimate:.4f}"
+    )
+    return {
+        "settings": asdict(settings),
+        "environment": {
+            "source": environment.source,
+            "free_space": environment.free_space,
+            "triangles": len(environment.triangles),
+            "base_pose": environment.base_pose.tolist(),
+        },
+        "roadmap": {
+            "nodes": len(roadmap.nodes),
+            "edges": len(roadmap.edges),
+            "path_nodes": len(roadmap.path),
+            "path_length_m": roadmap.length_m,
+            "configurations_checked": checker.checked,
+        },
+        "nominal": {
+            "bound": nominal_bound,
+            "monte_carlo": nominal_mc.to_dict(),
+            "bound_holds": nominal_bound >= nominal_mc.low,
+        },
+        "optimised": {
+            "bound": optimised_bound,
+            "monte_carlo": optimised_mc.to_dict(),
+            "bound_holds": optimised_bound >= optimised_mc.low,
+            "accepted_iterations": sum(h["accepted"] for h in result.history),
+        },
+        "reduction": 1.0 - optimised_bound / nominal_bound if nominal_bound > 0 else 0.0,
+        "state_bound_ms": 1e3 * bound_of.seconds / max(1, bound_of.calls),
+        "seconds": {
+            "prm": prm_seconds,
+            "optimisation": bo_seconds,
+            "total": time.perf_counter() - began,
+        },
+        "trajectories": {
+            name: {
+                "states": states.tolist(),
+                "bounds": bounds.tolist(),
+                "monte_carlo": [s.estimate for s in mc],
+                "tips": [_tip(bound_of.gmm(q)).tolist() for q in states],
+            }
+            for name, states, bounds, mc in (
+                ("nominal", nominal, nominal_bounds, nominal_states_mc),
+                ("optimised", result.states, result.bounds, optimised_states_mc),
+            )
+        },
+        "history": result.history,
+    }

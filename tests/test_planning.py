@@ -1,0 +1,321 @@
+"""Planning: the collision bound against closed forms and Monte Carlo, environments and their
+errors, the roadmap, the Bayesian optimisation, the whole stage, and the
+`tdcr-mdn collision-probability` command."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from scipy.stats import norm
+
+from tdcr_mdn.errors import TdcrError
+from tdcr_mdn.figures.planning import plot_fig6, plot_fig7
+from tdcr_mdn.mdn.data import Normalisation
+from tdcr_mdn.mdn.model import MixtureDensityNetwork
+from tdcr_mdn.mdn.train import TrainedModel, TrainSettings, save_model
+from tdcr_mdn.planning.collision import (
+    DEFAULT_RADIUS,
+    GaussianMixture,
+    component_bounds,
+    monte_carlo_state,
+    read_gmm_json,
+    state_bound,
+    trajectory_bound,
+)
+from tdcr_mdn.planning.environment import (
+    CavitySettings,
+    Environment,
+    chest_cavity,
+    load_environment,
+)
+from tdcr_mdn.planning.optimise import OptimisationSettings, optimise_trajectory
+from tdcr_mdn.planning.prm import build_roadmap, check_endpoint, discretise
+from tdcr_mdn.planning.stage import PlanningSettings, plan
+
+TAIL = 1.1e-7  # P(chi2_3 > 36): what leaving the radius-6 ball adds to every bound
+
+
+def box(lo, hi, free_space: str) -> Environment:
+    mesh = trimesh.creation.box(bounds=[lo, hi])
+    return Environment(mesh.vertices, mesh.faces, free_space, np.eye(4), "box")
+
+
+def gaussian(mean, sigmas) -> GaussianMixture:
+    return GaussianMixture.from_covariances([1.0], [mean], [np.diag(np.square(sigmas))])
+
+
+@pytest.mark.parametrize("sigmas", [(0.01, 0.01, 0.01), (0.02, 0.005, 0.03)])
+def test_one_gaussian_beside_a_large_flat_obstacle(sigmas):
+    """A face at distance b along x: the bound is 1 - Phi(b / sigma_x), whatever the other
+    axes' spread (the obstacle: a 10 m box, free space outside it)."""
+    b = 0.03
+    environment = box([b, -5, -5], [b + 10, 5, 5], "outside")
+    bound, per_component = state_bound(gaussian([0, 0, 0], sigmas), environment)
+    expected = norm.sf(b / sigmas[0])
+    assert bound == pytest.approx(expected, abs=TAIL)
+    assert bound >= expected
+    assert per_component.shape == (1,)
+
+
+def test_a_gaussian_inside_a_closed_box_gets_the_sum_over_its_faces():
+    lo, hi = np.array([-0.03, -0.02, -0.05]), np.array([0.04, 0.025, 0.06])
+    mean, sigmas = np.array([0.005, -0.002, 0.01]), np.array([0.012, 0.01, 0.02])
+    environment = box(lo, hi, "inside")
+    bounds, constraints = component_bounds(gaussian(mean, sigmas), environment)
+    expected = sum(norm.sf((mean - lo) / sigmas)) + sum(norm.sf((hi - mean) / sigmas))
+    assert bounds[0] == pytest.approx(expected, abs=TAIL)
+    assert constraints[0] == 6  # one half-space per face
+
+
+def test_a_rotated_box_gives_the_same_bound_in_the_whitened_frame():
+    """Eq. 8: the bound depends on the Gaussian and the mesh together; rotating both alike
+    changes nothing."""
+    from scipy.spatial.transform import Rotation
+
+    rotation = Rotation.from_euler("xyz", [20, -35, 50], degrees=True).as_matrix()
+    mesh = trimesh.creation.box(bounds=[[-0.03, -0.02, -0.05], [0.04, 0.025, 0.06]])
+    covariance = np.diag([0.012, 0.01, 0.02]) ** 2
+    mean = np.array([0.005, -0.002, 0.01])
+    plain = state_bound(
+        GaussianMixture.from_covariances([1.0], [mean], [covariance]),
+        Environment(mesh.vertices, mesh.faces, "inside", np.eye(4), "box"),
+    )[0]
+    turned = state_bound(
+        GaussianMixture.from_covariances(
+            [1.0], [rotation @ mean], [rotation @ covariance @ rotation.T]
+        ),
+        Environment(mesh.vertices @ rotation.T, mesh.faces, "inside", np.eye(4), "box"),
+    )[0]
+    assert turned == pytest.approx(plain, rel=1e-9)
+
+
+def random_blob(seed: int) -> Environment:
+    """A random star-shaped watertight blob of about 5 cm around the origin."""
+    rng = np.random.default_rng(seed)
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    u = sphere.vertices
+    radius = 0.05 * (1 + 0.25 * np.sin(u @ rng.normal(size=3) * 3 + rng.uniform(0, 6)))
+    radius *= 1 + 0.15 * np.cos(u @ rng.normal(size=3) * 5)
+    return u * radius[:, None], sphere.faces
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_bound_holds_against_monte_carlo_on_random_meshes(seed):
+    rng = np.random.default_rng(100 + seed)
+    vertices, faces = random_blob(seed)
+    cavity = Environment(vertices, faces, "inside", np.eye(4), "blob")
+    k = 3
+    means = rng.normal(0, 0.01, (k, 3))
+    factors = rng.normal(0, 0.008, (k, 3, 3))
+    covariances = factors @ factors.transpose(0, 2, 1) + np.eye(3) * 2e-5
+    weights = rng.dirichlet(np.ones(k))
+    gmm = GaussianMixture.from_covariances(weights, means, covariances)
+    bound, _ = state_bound(gmm, cavity)
+    mc = monte_carlo_state(gmm, cavity, 200_000, rng, alpha=0.01)
+    assert 0 < mc.estimate and bound >= mc.low
+    # the same blob as an obstacle, the Gaussian beside it
+    obstacle = Environment(vertices + np.array([0.09, 0, 0]), faces, "outside", np.eye(4), "blob")
+    bound, _ = state_bound(gmm, obstacle)
+    mc = monte_carlo_state(gmm, obstacle, 200_000, rng, alpha=0.01)
+    assert bound >= mc.low
+
+
+def test_a_mean_outside_free_space_gets_bound_one_and_states_combine_by_eq_10():
+    environment = box([-0.05] * 3, [0.05] * 3, "inside")
+    gmm = GaussianMixture.from_covariances(
+        [0.3, 0.7], [[0.0, 0.0, 0.0], [0.2, 0.0, 0.0]], [np.eye(3) * 1e-6] * 2
+    )
+    bounds, _ = component_bounds(gmm, environment)
+    assert bounds[1] == 1.0 and bounds[0] < 1e-6
+    assert state_bound(gmm, environment)[0] == pytest.approx(0.7, abs=1e-6)
+    assert trajectory_bound([0.1, 0.2]) == pytest.approx(1 - 0.9 * 0.8)
+
+
+def test_the_generated_cavity_is_watertight_seeded_and_holds_the_robot():
+    a = chest_cavity(CavitySettings(seed=0))
+    b = chest_cavity(CavitySettings(seed=0))
+    c = chest_cavity(CavitySettings(seed=1))
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    assert not np.allclose(a.vertices, c.vertices)
+    straight = np.column_stack([np.zeros(21), np.zeros(21), np.linspace(0, 0.2, 21)])
+    assert a.in_free_space(straight).all()
+    assert trimesh.Trimesh(a.vertices, a.triangles).is_watertight
+    extent = a.vertices.max(0) - a.vertices.min(0)
+    assert np.all((extent > 0.15) & (extent < 0.4))  # the scale of the 0.2 m robot
+
+
+def test_user_meshes_frames_and_errors(tmp_path):
+    pose = {"position": [0.1, -0.2, 0.3], "rotation_deg": [10, 0, 30]}
+    cavity = chest_cavity(CavitySettings(base_pose=pose))
+    cavity.save(tmp_path / "cavity.ply")
+    again = load_environment(tmp_path / "cavity.ply", "inside", pose)
+    np.testing.assert_allclose(again.vertices, cavity.vertices, atol=1e-6)
+    with pytest.raises(TdcrError, match=r"cavity\.ply: the robot's base .* is not in free space"):
+        load_environment(tmp_path / "cavity.ply", "inside", {"position": [2.0, 0, 0]})
+    with pytest.raises(TdcrError, match="is not in free space"):
+        load_environment(tmp_path / "cavity.ply", "outside", pose)
+    open_box = trimesh.creation.box(extents=[0.1, 0.1, 0.1])
+    open_box.update_faces(np.arange(len(open_box.faces)) != 0)
+    open_box.export(tmp_path / "open.stl")
+    with pytest.raises(TdcrError, match=r"open\.stl: the mesh is not watertight \(3 open edges\)"):
+        load_environment(tmp_path / "open.stl", "inside", None)
+    (tmp_path / "junk.obj").write_text("this is not a mesh\n")
+    with pytest.raises(TdcrError, match=r"junk\.obj: not a"):
+        load_environment(tmp_path / "junk.obj", "inside", None)
+    with pytest.raises(TdcrError, match="no such mesh file"):
+        load_environment(tmp_path / "missing.stl", "inside", None)
+
+
+class DiscChecker:
+    """Configurations in [0, 1]^2 are valid outside a disc of radius 0.25 at the centre."""
+
+    limits = np.array([[0.0, 1.0], [0.0, 1.0]])
+
+    def __init__(self):
+        self.checked = 0
+
+    def valid(self, q):
+        return np.linalg.norm(np.atleast_2d(q) - 0.5, axis=1) > 0.25
+
+    def invalid_components(self, q):
+        return [] if self.valid(q)[0] else [0]
+
+    def segments_valid(self, a, b, resolution):
+        out = []
+        for x, y in zip(a, b, strict=True):
+            steps = int(np.ceil(np.abs(y - x).max() / resolution))
+            t = np.linspace(0, 1, steps + 1)[:, None]
+            out.append(bool(self.valid(x + (y - x) * t).all()))
+        return np.array(out)
+
+
+def test_the_roadmap_goes_around_an_obstacle_in_configuration_space():
+    checker = DiscChecker()
+    start, goal = np.array([0.1, 0.5]), np.array([0.9, 0.5])
+    roadmap = build_roadmap(checker, start, goal, 300, 8, 0.01, np.random.default_rng(0))
+    waypoints = roadmap.nodes[roadmap.path]
+    np.testing.assert_array_equal(waypoints[0], start)
+    np.testing.assert_array_equal(waypoints[-1], goal)
+    states = discretise(waypoints, 40)
+    assert checker.valid(states).all()
+    assert roadmap.length_m > 0.8 + 0.1  # longer than the blocked straight line
+    # equally spaced along the path: chords are the spacing, shorter only across corners
+    steps = np.linalg.norm(np.diff(states, axis=0), axis=1)
+    spacing = roadmap.length_m / 39
+    assert np.all(steps <= spacing * (1 + 1e-9)) and np.median(steps) == pytest.approx(spacing)
+    with pytest.raises(TdcrError, match=r"planning\.start: .* is not a valid configuration"):
+        check_endpoint(checker, "start", np.array([0.5, 0.5]))
+    with pytest.raises(TdcrError, match=r"planning\.goal: d2 = 1\.5 m is outside its limits"):
+        check_endpoint(checker, "goal", np.array([0.5, 1.5]))
+    walled = DiscChecker()
+    walled.valid = lambda q: np.abs(np.atleast_2d(q)[:, 0] - 0.5) > 0.1  # a wall: no way
+    with pytest.raises(TdcrError, match="does not connect start and goal"):
+        build_roadmap(walled, start, goal, 100, 8, 0.01, np.random.default_rng(0))
+
+
+def test_the_optimisation_only_keeps_improvements_and_fixes_the_ends():
+    """A known state bound: exp(-|q - c|^2 / s) is high near c; BO must move the inner states
+    away from c, never make the trajectory worse, and keep start and goal."""
+    limits = np.array([[-0.01, 0.04]] * 2)
+    centre = np.array([0.015, 0.015])
+
+    def bound(q):
+        return float(0.05 * np.exp(-np.sum((q - centre) ** 2) / 1e-4))
+
+    states = discretise(np.array([[0.0, 0.0], [0.03, 0.03]]), 12)
+    bounds = np.array([bound(q) for q in states])
+    settings = OptimisationSettings(iterations=40, candidates=32, neighbourhood=0.005)
+    result = optimise_trajectory(states, bounds, bound, lambda a, b: True, limits, settings)
+    values = [h["trajectory_bound"] for h in result.history]
+    assert all(b <= a + 1e-15 for a, b in itertools.pairwise(values))
+    assert result.bound < 0.5 * trajectory_bound(bounds)
+    np.testing.assert_array_equal(result.states[[0, -1]], states[[0, -1]])
+    assert np.all((result.states >= limits[:, 0]) & (result.states <= limits[:, 1]))
+
+
+def random_model(limits) -> TrainedModel:
+    torch.manual_seed(0)
+    network = MixtureDensityNetwork(len(limits), 3, hidden=16, depth=2)
+    return TrainedModel(
+        network,
+        Normalisation(np.asarray(limits), np.array([0.0, 0.0, 0.1]), np.array([0.02, 0.02, 0.04])),
+        TrainSettings(components=3, hidden=16, depth=2),
+        {},
+    )
+
+
+def test_the_stage_plans_optimises_and_checks(tmp_path):
+    limits = [[-0.01, 0.04]] * 4
+    model = random_model(limits)
+    environment = chest_cavity(CavitySettings())
+    settings = PlanningSettings(
+        start=(0.03, 0.0, 0.0, 0.0),
+        goal=(0.0, 0.0, 0.03, 0.0),
+        nodes=80,
+        states=10,
+        samples_per_state=5000,
+        optimisation=OptimisationSettings(iterations=8, candidates=16),
+    )
+    report = plan(model, environment, settings)
+    assert report["nominal"]["bound_holds"] and report["optimised"]["bound_holds"]
+    assert report["optimised"]["bound"] <= report["nominal"]["bound"]
+    assert len(report["history"]) == 8 and len(report["trajectories"]["nominal"]["states"]) == 10
+    np.testing.assert_allclose(report["trajectories"]["optimised"]["states"][0], settings.start)
+    json.dumps(report)
+    plot_fig6(environment, np.zeros((10, 3)), str(tmp_path / "fig6.png"))
+    plot_fig7(report, str(tmp_path / "fig7.png"))
+    for name in ("fig6.png", "fig7.png"):
+        assert (tmp_path / name).stat().st_size > 20_000
+    blocked = PlanningSettings(start=(0.03, 0.0, 0.0, 0.0), goal=(0.0, 0.0, 0.03, 0.0))
+    tiny = chest_cavity(CavitySettings(semi_axes=(0.05, 0.05, 0.05), centre=(0, 0, 0.02)))
+    with pytest.raises(TdcrError, match=r"planning\.start: .* the means of components"):
+        plan(model, tiny, blocked)
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "tdcr_mdn.cli", *args], capture_output=True, text=True, timeout=120
+    )
+
+
+def test_the_collision_probability_command(tmp_path):
+    limits = [[-0.01, 0.04]] * 2
+    save_model(random_model(limits), tmp_path / "model")
+    gmm = run_cli("gmm", "--model", str(tmp_path / "model"), "--displacements", "0.01,0.0")
+    assert gmm.returncode == 0, gmm.stderr
+    (tmp_path / "gmm.json").write_text(gmm.stdout)
+    trimesh.creation.box(bounds=[[-0.06, -0.06, 0.0], [0.06, 0.06, 0.2]]).export(
+        tmp_path / "box.stl"
+    )
+    result = run_cli(
+        "collision-probability",
+        "--gmm",
+        str(tmp_path / "gmm.json"),
+        "--mesh",
+        str(tmp_path / "box.stl"),
+        "--samples",
+        "50000",
+    )
+    assert result.returncode == 0, result.stderr
+    answer = json.loads(result.stdout)
+    assert {"bound", "per_component", "monte_carlo"} <= set(answer)
+    assert len(answer["per_component"]) == 3
+    assert answer["bound"] == pytest.approx(sum(answer["per_component"]))
+    assert answer["bound"] >= answer["monte_carlo_interval"][0]
+    expected = state_bound(
+        read_gmm_json(tmp_path / "gmm.json"),
+        load_environment(tmp_path / "box.stl", "inside", None, check_base=False),
+        DEFAULT_RADIUS,
+    )[0]
+    assert answer["bound"] == pytest.approx(expected, rel=1e-12)
+    (tmp_path / "bad.json").write_text(json.dumps({"weights": [1.0], "means": [[0, 0]]}))
+    bad = run_cli("collision-probability", "--gmm", str(tmp_path / "bad.json"), "--mesh", "x.stl")
+    assert bad.returncode == 2
+    assert bad.stderr.strip() == f"tdcr-mdn: error: {tmp_path / 'bad.json'}: missing covariances"

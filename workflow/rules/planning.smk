@@ -1,0 +1,33 @@
+# Planning under kinematic uncertainty (the paper's Sec. 5, Figs. 6-7): a PRM in tendon space,
+# the bound on the probability of collision along it, Bayesian optimisation, Monte Carlo checks.
+
+
+rule planning:
+    """The nominal and the optimised trajectory in the environment; Figs. 6 and 7; MLflow."""
+    input:
+        model="results/models/chosen/model.json",
+        weights="results/models/chosen/model.pt",
+        parent="results/mlflow/parent_run.json",
+        mesh=PLANNING_MESH or [],
+    output:
+        report="results/planning/planning.json",
+        trajectories="results/planning/trajectories.csv",
+        optimisation="results/planning/optimisation.csv",
+        environment="results/planning/environment.ply",
+        fig6="results/figures/fig6_environment.png",
+        fig7="results/figures/fig7_collision_bound.png",
+    params:
+        settings=config["planning"],
+        seed=config["seed"],
+    log:
+        "results/logs/planning.log",
+    benchmark:
+        "results/benchmarks/rules/planning.tsv"
+    threads: 1
+    resources:
+        mem_mb=3000,
+        runtime=10,
+    conda:
+        ENV
+    script:
+        "../../scripts/planning.py"
