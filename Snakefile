@@ -8,6 +8,7 @@
 #   snakemake --cores all timing                           # the MDN against the Cosserat rod
 #   snakemake --cores all ik                               # inverse kinematics, Figs. 8-9
 #   snakemake --cores all planning                         # collision bound, BO, Figs. 6-7
+#   snakemake --cores all report                           # everything, results/report.html
 #   snakemake --cores all benchmarks                       # speed benchmarks (not in `all`)
 #
 # One rule file per stage under workflow/rules/; common.smk validates the config first.
@@ -28,6 +29,7 @@ include: "workflow/rules/train.smk"
 include: "workflow/rules/timing.smk"
 include: "workflow/rules/ik.smk"
 include: "workflow/rules/planning.smk"
+include: "workflow/rules/report.smk"
 include: "workflow/rules/benchmarks.smk"
 
 
@@ -41,3 +43,4 @@ rule all:
         rules.timing.output,
         rules.ik.output,
         rules.planning.output,
+        rules.report.output,

@@ -4,7 +4,7 @@ import json
 import os
 import shutil
 
-from tdcr_mdn.figures.mdn import plot_fig4
+from tdcr_mdn.figures.mdn import plot_fig4, plot_sweep
 from tdcr_mdn.io import atomic_file, write_json
 from tdcr_mdn.mdn.sweep import choose_model
 from tdcr_mdn.tracking import Tracker
@@ -41,6 +41,7 @@ with job_log(snakemake) as log:
         for r in results
     ]
     plot_fig4(results, selection, snakemake.output.fig4)
+    selection["swept_settings"] = plot_sweep(results, snakemake.output.sweep)
     write_json(snakemake.output.selection, selection)
     log.info(
         "chosen: %s K=%d (%s)",
@@ -61,5 +62,6 @@ with job_log(snakemake) as log:
         )
     tracker.set_tag(run_id, "chosen", f"{selection['combination']} K={selection['components']}")
     tracker.log_artifact(run_id, snakemake.output.fig4, "figures")
+    tracker.log_artifact(run_id, snakemake.output.sweep, "figures")
     tracker.log_artifact(run_id, snakemake.output.selection)
     tracker.finish(run_id)

@@ -91,6 +91,7 @@ def test_small_config_end_to_end(tmp_path):
     points = pd.read_parquet(results / "dataset" / "points.parquet")
     metadata = json.loads((results / "dataset" / "dataset.json").read_text())
     assert len(configurations) == 19 and (configurations["split"] == "test").sum() == 4
+    split_counts = ((configurations["split"] == "train").sum(), 4)
     assert set(points["capture_id"]) == set(captures["capture_id"])
     box = metadata["bounding_box"]
     xyz = points[["x", "y", "z"]].to_numpy()
@@ -112,7 +113,7 @@ def test_small_config_end_to_end(tmp_path):
     client = MlflowClient(tracking_uri=f"sqlite:///{results / 'mlflow.db'}")
     experiment = client.get_experiment_by_name("tdcr-mdn-reproduction")
     runs = client.search_runs([experiment.experiment_id])
-    parents = [r for r in runs if r.info.run_name == "sweep"]
+    parents = [r for r in runs if r.info.run_name == "reproduction"]
     children = [r for r in runs if r.data.tags.get("mlflow.parentRunId")]
     assert len(parents) == 1 and len(children) == 3
     assert all(c.data.tags["mlflow.parentRunId"] == parents[0].info.run_id for c in children)
@@ -157,6 +158,15 @@ def test_small_config_end_to_end(tmp_path):
     for figure in ("fig6_environment.png", "fig7_collision_bound.png"):
         assert (results / "figures" / figure).stat().st_size > 20_000
     assert "planning.nominal_bound" in client.get_run(parents[0].info.run_id).data.metrics
+    # the report: every figure embedded, the claims table, logged with the run
+    page = (results / "report.html").read_text()
+    assert page.count("<img ") == 12 and page.count("data:image/png;base64,") == 12
+    assert "The paper's claims" in page and "2,277 / 253" in page
+    assert f"{split_counts[0]:,} / {split_counts[1]:,}" in page
+    artifacts = {a.path for a in client.list_artifacts(parents[0].info.run_id)}
+    assert "report.html" in artifacts
+    figures = {a.path for a in client.list_artifacts(parents[0].info.run_id, "figures")}
+    assert "figures/fig3_point_clouds.png" in figures and "figures/fig9_ik_geometry.png" in figures
     # a second run has nothing to do
     again = snakemake(tmp_path, "all", "benchmarks", "-n", "--configfile", SMALL)
     assert "Nothing to be done" in again.stdout + again.stderr

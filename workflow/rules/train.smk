@@ -11,6 +11,8 @@ rule mlflow_parent:
         train=config["train"],
     log:
         "results/logs/mlflow_parent.log",
+    benchmark:
+        "results/benchmarks/rules/mlflow_parent.tsv"
     conda:
         ENV
     script:
@@ -58,6 +60,7 @@ rule select_model:
         weights="results/models/chosen/model.pt",
         model="results/models/chosen/model.json",
         fig4="results/figures/fig4_nll_vs_components.png",
+        sweep="results/figures/sweep_test_nll.png",
     log:
         "results/logs/select_model.log",
     benchmark:
@@ -81,6 +84,8 @@ rule fig5:
         seed=config["seed"],
     log:
         "results/logs/fig5.log",
+    benchmark:
+        "results/benchmarks/rules/fig5.tsv"
     resources:
         mem_mb=6000,
     conda:

@@ -88,3 +88,38 @@ def plot_fig5(
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return [int(test.config_ids[r]) for r in rows]
+
+
+def plot_sweep(results: list[dict[str, Any]], path: str) -> list[str]:
+    """Test NLL against every swept training setting (those whose value differs between the
+    models, K always among them), one panel each, every model a point; returns the settings."""
+    keys = sorted({k for r in results for k in r["settings"]}, key=lambda k: (k != "components", k))
+    swept = [k for k in keys if len({repr(r["settings"][k]) for r in results}) > 1] or [
+        "components"
+    ]
+    fig, axes = plt.subplots(1, len(swept), figsize=(4.5 * len(swept), 4), squeeze=False)
+    combos = sorted({r["combination"] for r in results})
+    for ax, key in zip(axes[0], swept, strict=True):
+        for i, combo in enumerate(combos):
+            rows = [r for r in results if r["combination"] == combo]
+            ax.scatter(
+                [r["settings"][key] for r in rows],
+                [r["test_nll"] for r in rows],
+                color=f"C{i % 10}",
+                label=combo if key == swept[0] else None,
+            )
+        values = sorted({r["settings"][key] for r in results})
+        if (
+            all(isinstance(v, float) for v in values)
+            and values[0] > 0
+            and values[-1] / values[0] > 20
+        ):
+            ax.set_xscale("log")
+        ax.set(xlabel=key, ylabel="test NLL (nats per point, m)", title=f"test NLL against {key}")
+        ax.grid(alpha=0.3)
+    if len(combos) > 1:
+        axes[0][0].legend(fontsize="x-small")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return swept

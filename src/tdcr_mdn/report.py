@@ -1,0 +1,412 @@
+"""The reproduction's report: one self-contained HTML page with every figure and the paper's
+claims beside the values measured here.
+
+Every number on the page is read from the stages' outputs (dataset.json, the model metrics,
+selection.json, timing.json, the planning and IK summaries, Snakemake's benchmark files); the
+paper's values are quoted from its text, with the section they come from. Figures are embedded
+as base64 PNG, so the file can be mailed or archived alone.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import json
+import platform
+import subprocess
+from collections.abc import Iterable
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from tdcr_mdn.errors import TdcrError
+
+# The paper's claims (Thompson et al., JMRR 2025), quoted with their place in the paper.
+PAPER = {
+    "train_configurations": (2277, "Sec. 3"),
+    "test_configurations": (253, "Sec. 3"),
+    "components": (5, "Sec. 4, Fig. 4"),
+    "mdn_ms": (0.33, "Sec. 4: mean over 10,000 configurations"),
+    "cosserat_ms": (0.39, "Sec. 4: mean, tension-input Cosserat rod model of [8]"),
+    "bound_nominal": (0.15, "Sec. 5, Fig. 7"),
+    "bound_optimised": (0.07, "Sec. 5, Fig. 7: under 7% after 50 iterations"),
+    "ik_nll": ((-12.4, -11.0), "Sec. 6, Fig. 8: 253 test cases"),
+}
+
+# Stages of the DAG, by the rules whose benchmark files they own.
+STAGES = {
+    "robot model": ["robot_model"],
+    "simulated collection": ["collection_plan", "simulate_shard", "raw_index", "hysteresis_figure"],
+    "raw directory check": ["validate_raw"],
+    "ingestion": ["ingest_shard", "build_dataset", "dataset_figures"],
+    "training sweep": ["mlflow_parent", "train_model", "select_model", "fig5"],
+    "timing": ["timing"],
+    "inverse kinematics": ["ik"],
+    "planning": ["planning"],
+}
+
+
+@dataclass
+class ReportInputs:
+    """Paths of everything the report reads (results/ of one run)."""
+
+    dataset: Path
+    raw_summary: Path
+    selection: Path
+    model_metrics: list[Path]
+    timing: Path
+    ik: Path
+    planning: Path
+    figures: dict[str, Path]
+    benchmarks: Path
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise TdcrError(f"{path}: missing (the stage that writes it has not run)") from None
+    except json.JSONDecodeError as error:
+        raise TdcrError(f"{path}: not JSON ({error})") from None
+
+
+def stage_times(benchmarks: Path) -> list[dict[str, Any]]:
+    """Per stage, from Snakemake's benchmark files: jobs, summed and longest job wall time (s),
+    peak memory (MB). Rules not run in this tree are left out."""
+    rows = []
+    for stage, rules in STAGES.items():
+        seconds, longest, peak, jobs = 0.0, 0.0, 0.0, 0
+        for rule in rules:
+            files = [benchmarks / f"{rule}.tsv", *sorted((benchmarks / rule).glob("*.tsv"))]
+            for path in files:
+                if not path.is_file():
+                    continue
+                with open(path) as handle:
+                    for record in csv.DictReader(handle, delimiter="\t"):
+                        s = float(record["s"])
+                        rss = record.get("max_rss", "NA")
+                        seconds += s
+                        longest = max(longest, s)
+                        peak = max(peak, float(rss) if rss not in ("NA", "-", "") else 0.0)
+                        jobs += 1
+        if jobs:
+            rows.append(
+                {
+                    "stage": stage,
+                    "jobs": jobs,
+                    "job_seconds": seconds,
+                    "longest_job_seconds": longest,
+                    "peak_rss_mb": peak,
+                }
+            )
+    return rows
+
+
+def gather(inputs: ReportInputs) -> dict[str, Any]:
+    """Every measured value the page shows, from the stage outputs."""
+    dataset = _read_json(inputs.dataset)
+    raw = _read_json(inputs.raw_summary)
+    selection = _read_json(inputs.selection)
+    models = sorted(
+        (_read_json(p) for p in inputs.model_metrics),
+        key=lambda m: (m["combination"], m["components"]),
+    )
+    timing = _read_json(inputs.timing)
+    ik = _read_json(inputs.ik)
+    planning = _read_json(inputs.planning)
+    return {
+        "dataset": dataset,
+        "raw": raw,
+        "selection": selection,
+        "models": models,
+        "timing": timing,
+        "ik": ik,
+        "planning": planning,
+        "stages": stage_times(inputs.benchmarks),
+    }
+
+
+def _fmt(value: float, digits: int = 3) -> str:
+    return f"{value:.{digits}g}" if abs(value) < 1000 else f"{value:,.0f}"
+
+
+def _pct(value: float) -> str:
+    return f"{100 * value:.1f}%"
+
+
+def claims(values: dict[str, Any]) -> list[tuple[str, str, str, str]]:
+    """(claim, the paper, here, where the paper says it) rows of the claims table."""
+    d, sel, t, ik, pl = (
+        values["dataset"],
+        values["selection"],
+        values["timing"],
+        values["ik"],
+        values["planning"],
+    )
+    split = d["split"]
+    captures_per = d["provenance"]["captures"] / max(1, d["provenance"]["configurations"])
+    mdn, cos = t["mdn"]["single"], t["cosserat"]
+    ik_nll = ik["methods"]["ik"]
+    nominal, optimised = pl["nominal"], pl["optimised"]
+    rows = [
+        (
+            "Dataset: train / test configurations",
+            f"{PAPER['train_configurations'][0]:,} / {PAPER['test_configurations'][0]:,}",
+            f"{split['train']:,} / {split['test']:,} ({captures_per:.0f} captures each, "
+            f"{d['provenance']['points']:,} points)",
+            PAPER["train_configurations"][1],
+        ),
+        (
+            "Chosen number of components K",
+            f"{PAPER['components'][0]} (lowest test NLL without mode collapse)",
+            f"{sel['components']} ({sel['reason']})",
+            PAPER["components"][1],
+        ),
+        (
+            "Test NLL of the chosen model (nats per point, m)",
+            "Fig. 4 (values not tabulated)",
+            f"{sel['test_nll']:.3f}",
+            "Sec. 4",
+        ),
+        (
+            "MDN forward pass, one configuration",
+            f"{PAPER['mdn_ms'][0]} ms (mean)",
+            f"{mdn['mean_ms']:.4f} ms mean, {mdn['median_ms']:.4f} ms median (compiled; torch: "
+            f"{t['mdn']['single_torch']['median_ms']:.3f} ms)",
+            PAPER["mdn_ms"][1],
+        ),
+        (
+            "Cosserat rod model, one configuration",
+            f"{PAPER['cosserat_ms'][0]} ms (mean, from tensions)",
+            f"tensions {cos['tension']['mean_ms']:.4f} ms; displacements warm "
+            f"{cos['displacement_warm']['mean_ms']:.3f} ms, cold "
+            f"{cos['displacement_cold']['mean_ms']:.3f} ms (means)",
+            PAPER["cosserat_ms"][1],
+        ),
+        (
+            "Speed-up of the MDN over the Cosserat model",
+            f"{PAPER['cosserat_ms'][0] / PAPER['mdn_ms'][0]:.2f}x (means)",
+            f"{t['ratios']['cosserat_tension_over_mdn_single_mean']:.1f}x from tensions, "
+            f"{t['ratios']['cosserat_displacement_warm_over_mdn_single_mean']:.1f}x from "
+            "displacements warm (means)",
+            "Sec. 4",
+        ),
+        (
+            "Probability of collision, nominal trajectory (bound)",
+            f"about {_pct(PAPER['bound_nominal'][0])}",
+            f"{_pct(nominal['bound'])}; Monte Carlo {_pct(nominal['monte_carlo']['estimate'])} "
+            f"[{_pct(nominal['monte_carlo']['low'])}, {_pct(nominal['monte_carlo']['high'])}]",
+            PAPER["bound_nominal"][1],
+        ),
+        (
+            "Probability of collision after 50 BO iterations (bound)",
+            f"under {_pct(PAPER['bound_optimised'][0])}",
+            f"{_pct(optimised['bound'])}; Monte Carlo "
+            f"{_pct(optimised['monte_carlo']['estimate'])} "
+            f"[{_pct(optimised['monte_carlo']['low'])}, {_pct(optimised['monte_carlo']['high'])}]",
+            PAPER["bound_optimised"][1],
+        ),
+        (
+            "IK: NLL at the solutions over the test cases",
+            f"{PAPER['ik_nll'][0][0]} to {PAPER['ik_nll'][0][1]}",
+            f"{ik_nll['nll_min']:.2f} to {ik_nll['nll_max']:.2f} (median "
+            f"{ik_nll['median_nll']:.2f}, {ik['cases']} cases)",
+            PAPER["ik_nll"][1],
+        ),
+    ]
+    if "median_tip_error_mm" in ik_nll:
+        baseline = ik["methods"].get("nearest", {})
+        floor = ik["methods"].get("true", {})
+        rows.append(
+            (
+                "IK: tip / backbone error of the robot driven to the solution (median)",
+                "not reported",
+                f"{ik_nll['median_tip_error_mm']:.2f} / {ik_nll['median_backbone_error_mm']:.2f} mm"
+                f" (nearest training configuration "
+                f"{baseline.get('median_tip_error_mm', float('nan')):.2f} / "
+                f"{baseline.get('median_backbone_error_mm', float('nan')):.2f} mm; the true "
+                f"configuration {floor.get('median_tip_error_mm', float('nan')):.2f} / "
+                f"{floor.get('median_backbone_error_mm', float('nan')):.2f} mm)",
+                "beyond the paper",
+            )
+        )
+    return rows
+
+
+def _table(header: Iterable[str], rows: Iterable[Iterable[Any]]) -> str:
+    head = "".join(f"<th>{html.escape(str(h))}</th>" for h in header)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>" for row in rows
+    )
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def _image(path: Path) -> str:
+    data = Path(path).read_bytes()
+    if data[:8] != b"\x89PNG\r\n\x1a\n":
+        raise TdcrError(f"{path}: not a PNG image")
+    return "data:image/png;base64," + base64.b64encode(data).decode("ascii")
+
+
+def _git_commit(folder: Path) -> str:
+    try:
+        out = subprocess.run(
+            ["git", "-C", str(folder), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+FIGURE_CAPTIONS = {
+    "robot_model": "The Cosserat rod model of the paper's robot: shapes with each tendon pulled, "
+    "tension against displacement, the tip workspace.",
+    "hysteresis": "The simulated robot's unmodelled effects: the tip's hysteresis loop under a "
+    "triangle wave of one tendon, and the spread of arrivals from random starts.",
+    "fig3": "Fig. 3: one capture's cloud at a configuration beside the concatenated clouds of "
+    "all its captures.",
+    "dataset_spread": "How the geometry spreads over the dataset: tip scatter per configuration.",
+    "fig4": "Fig. 4: test NLL against the number of components; collapsed models circled.",
+    "sweep": "Test NLL against every swept training setting (each point one model).",
+    "fig5": "Fig. 5: samples of the chosen GMM beside the ground truth at two test configurations.",
+    "timing": "Timing (Sec. 4): the learned models against the Cosserat rod model, and the cost "
+    "of K.",
+    "fig6": "Fig. 6: the planning environment from outside and inside, with the robot at home.",
+    "fig7": "Fig. 7: the bound on the probability of collision through the Bayesian "
+    "optimisation, with Monte Carlo estimates.",
+    "fig8": "Fig. 8: NLL of the IK solutions over the test cases, and the geometric errors.",
+    "fig9": "Fig. 9: desired against predicted geometry at quantiles of NLL.",
+}
+
+STYLE = """
+body { font-family: system-ui, sans-serif; max-width: 1200px; margin: 2em auto; padding: 0 1em;
+       color: #222; }
+table { border-collapse: collapse; margin: 1em 0; font-size: 0.92em; }
+th, td { border: 1px solid #ccc; padding: 0.35em 0.6em; text-align: left; vertical-align: top; }
+th { background: #f2f2f2; }
+figure { margin: 1.5em 0; } figure img { max-width: 100%; border: 1px solid #ddd; }
+figcaption { color: #555; font-size: 0.9em; } .meta { color: #666; font-size: 0.9em; }
+"""
+
+
+def render(values: dict[str, Any], figures: dict[str, Path], config_source: str, repo: Path) -> str:
+    """The HTML page."""
+    t, pl, ik = values["timing"], values["planning"], values["ik"]
+    per_k = [
+        (
+            m["combination"],
+            m["components"],
+            f"{m['test_nll']:.4f}",
+            f"{m['best_val_nll']:.4f}",
+            m["collapse"]["collapsed"],
+            f"{min(m['collapse']['weight_min']):.2g}",
+            f"{m['train_seconds']:.0f}",
+        )
+        for m in values["models"]
+    ]
+    stages = [
+        (
+            s["stage"],
+            s["jobs"],
+            f"{s['job_seconds']:.0f}",
+            f"{s['longest_job_seconds']:.0f}",
+            f"{s['peak_rss_mb']:.0f}",
+        )
+        for s in values["stages"]
+    ]
+    ik_rows = [
+        (
+            method,
+            f"{e.get('median_nll', float('nan')):.3f}",
+            f"{e.get('median_displacement_error_mm', float('nan')):.1f}",
+            f"{e.get('median_chamfer_mm', float('nan')):.2f}",
+            f"{e.get('median_tip_error_mm', float('nan')):.2f}",
+            f"{e.get('median_backbone_error_mm', float('nan')):.2f}",
+        )
+        for method, e in ik["methods"].items()
+    ]
+    timing_rows = [
+        (
+            r["label"],
+            r["components"],
+            f"{1e3 * r['single']['median_ms']:.1f}",
+            f"{r['batch_all_us_per_configuration']:.2f}",
+        )
+        for r in t["sweep"]
+    ]
+    machine = t["machine"]
+    parts = [
+        "<!DOCTYPE html><html><head><meta charset='utf-8'>",
+        "<title>tdcr-mdn: reproduction report</title>",
+        f"<style>{STYLE}</style></head><body>",
+        "<h1>Uncertainty-aware kinematics of a tendon-driven continuum robot: "
+        "the reproduction</h1>",
+        "<p class='meta'>"
+        + html.escape(
+            f"Generated {datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC')} from {config_source}; "
+            f"commit {_git_commit(repo)}; {machine['cpu']}, {machine['logical_cores']} cores, "
+            f"Python {platform.python_version()}, torch {machine['torch']}, numpy "
+            f"{machine['numpy']}. Raw data: {values['raw']['captures']:,} captures from "
+            f"{len(values['raw']['cameras'])} cameras."
+        )
+        + "</p>",
+        "<h2>The paper's claims and the values measured here</h2>",
+        _table(["claim", "the paper", "here", "source"], claims(values)),
+        "<h2>Time per stage</h2>",
+        "<p>From Snakemake's benchmark files: the jobs of each stage, their summed and longest "
+        "wall time, and the peak memory of one job. Jobs of a stage run in parallel where the "
+        "cores allow.</p>",
+        _table(["stage", "jobs", "job seconds (sum)", "longest job (s)", "peak RSS (MB)"], stages),
+        "<h2>The sweep over K</h2>",
+        _table(
+            [
+                "combination",
+                "K",
+                "test NLL",
+                "best validation NLL",
+                "collapsed",
+                "lowest weight",
+                "train s",
+            ],
+            per_k,
+        ),
+        "<h2>Timing of every model</h2>",
+        _table(
+            ["model", "K", "one call (µs, median)", "batched (µs per configuration)"], timing_rows
+        ),
+        "<h2>Inverse kinematics against the baselines</h2>",
+        _table(
+            [
+                "method",
+                "NLL",
+                "displacement error (mm)",
+                "Chamfer (mm)",
+                "tip error (mm)",
+                "backbone error (mm)",
+            ],
+            ik_rows,
+        ),
+        f"<p>Medians over {ik['cases']} test cases; IK solve {ik['ik_ms']['median']:.0f} ms "
+        "median per case.</p>",
+        "<h2>Planning</h2>",
+        f"<p>{html.escape(pl['environment']['source'])}, {pl['environment']['triangles']:,} "
+        f"triangles; roadmap {pl['roadmap']['nodes']} nodes, {pl['roadmap']['edges']} edges; "
+        f"{len(pl['history'])} BO iterations, {pl['optimised']['accepted_iterations']} accepted; "
+        f"state bound {pl['state_bound_ms']:.2f} ms; stage {pl['seconds']['total']:.1f} s. The "
+        f"bound holds against Monte Carlo: nominal {pl['nominal']['bound_holds']}, optimised "
+        f"{pl['optimised']['bound_holds']}.</p>",
+        "<h2>Figures</h2>",
+    ]
+    for key, path in figures.items():
+        caption = FIGURE_CAPTIONS.get(key, key)
+        parts.append(
+            f"<figure id='{html.escape(key)}'><img alt='{html.escape(key)}' src='{_image(path)}'>"
+            f"<figcaption>{html.escape(caption)}</figcaption></figure>"
+        )
+    parts.append("</body></html>")
+    return "\n".join(parts)

@@ -1,0 +1,170 @@
+"""The MLflow UI, as the README starts it, in a real headless browser (Debian's chromium driven
+by Selenium): the experiment, a run and one of its figure artifacts must render.
+
+Needs /usr/bin/chromium and /usr/bin/chromedriver (Debian's chromium, chromium-driver;
+tools/setup-system.sh installs them, .ci/run calls it). Outside CI a machine without them skips
+this test, saying so; in CI (CI set) their absence is a failure.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from tdcr_mdn.figures import plt
+from tdcr_mdn.tracking import Tracker
+
+CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
+MISSING = [p for p in (CHROMIUM, CHROMEDRIVER) if not Path(p).exists()]
+if MISSING and not os.environ.get("CI"):
+    pytest.skip(
+        f"{', '.join(MISSING)} not installed (apt install chromium chromium-driver, or "
+        "tools/setup-system.sh as root)",
+        allow_module_level=True,
+    )
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def store(tmp_path):
+    """A tracking store as the pipeline leaves it: the reproduction's run with a figure, a
+    child run with metrics."""
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    tracker = Tracker(uri, "tdcr-mdn-reproduction", artifact_root=tmp_path / "artifacts")
+    parent = tracker.start_run("reproduction", tags={"tdcr_mdn.kind": "reproduction"})
+    child = tracker.start_run("default K=3", parent_run_id=parent)
+    tracker.log_params(child, {"components": 3, "hidden": 32})
+    for epoch in range(5):
+        tracker.log_metrics(child, {"val_nll": -4.0 - 0.1 * epoch}, step=epoch)
+    tracker.log_metrics(child, {"test_nll": -4.5})
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot([1, 2, 3], [-4.2, -4.6, -4.5], "-o")
+    ax.set(xlabel="K", ylabel="test NLL")
+    figure = tmp_path / "fig4_nll_vs_components.png"
+    fig.savefig(figure, dpi=100)
+    plt.close(fig)
+    tracker.log_artifact(parent, figure, "figures")
+    tracker.finish(child)
+    tracker.finish(parent)
+    return uri, tracker.experiment_id, parent
+
+
+@pytest.fixture
+def server(store, tmp_path):
+    uri, experiment_id, run_id = store
+    port = free_port()
+    mlflow = str(Path(sys.executable).with_name("mlflow"))
+    log = open(tmp_path / "mlflow-ui.log", "w")
+    process = subprocess.Popen(
+        [mlflow, "ui", "--backend-store-uri", uri, "--host", "127.0.0.1", "--port", str(port)],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        cwd=tmp_path,
+    )
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 90
+    while True:
+        try:
+            with urllib.request.urlopen(f"{base}/health", timeout=2) as answer:
+                if answer.status == 200:
+                    break
+        except OSError:
+            pass
+        if process.poll() is not None or time.monotonic() > deadline:
+            process.kill()
+            raise AssertionError(
+                "mlflow ui did not start: " + (tmp_path / "mlflow-ui.log").read_text()[-2000:]
+            )
+        time.sleep(0.5)
+    yield base, experiment_id, run_id
+    process.terminate()
+    try:
+        process.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        process.kill()
+    log.close()
+
+
+@pytest.fixture
+def browser(tmp_path):
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = CHROMIUM
+    for flag in (
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--disable-dev-shm-usage",
+        "--window-size=1400,1000",
+        f"--user-data-dir={tmp_path / 'chromium-profile'}",
+    ):
+        options.add_argument(flag)
+    driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
+    driver.set_page_load_timeout(60)
+    driver.screenshot_folder = str(tmp_path)  # where wait_for leaves a screenshot on failure
+    yield driver
+    driver.quit()
+    shutil.rmtree(tmp_path / "chromium-profile", ignore_errors=True)
+
+
+def wait_for(driver, condition, what: str, timeout: float = 60):
+    from selenium.common.exceptions import WebDriverException
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            value = condition()
+            if value:
+                return value
+        except WebDriverException:
+            pass
+        time.sleep(0.5)
+    path = Path(driver.screenshot_folder) / "mlflow-ui-failure.png"
+    driver.save_screenshot(str(path))
+    raise AssertionError(f"the MLflow UI did not show {what} (screenshot: {path})")
+
+
+def test_the_ui_shows_the_experiment_a_run_and_a_figure(server, browser):
+    base, experiment_id, run_id = server
+    browser.get(f"{base}/#/experiments/{experiment_id}")
+    body = lambda: browser.find_element("tag name", "body").text  # noqa: E731
+    wait_for(browser, lambda: "tdcr-mdn-reproduction" in body(), "the experiment's name")
+    wait_for(browser, lambda: "reproduction" in body(), "the reproduction's run")
+    browser.get(f"{base}/#/experiments/{experiment_id}/runs/{run_id}")
+    wait_for(browser, lambda: "reproduction" in body(), "the run's page")
+    browser.get(
+        f"{base}/#/experiments/{experiment_id}/runs/{run_id}/artifacts/figures/"
+        "fig4_nll_vs_components.png"
+    )
+    wait_for(browser, lambda: "fig4_nll_vs_components.png" in body(), "the artifact tree")
+
+    def rendered_image():
+        for image in browser.find_elements("tag name", "img"):
+            width = browser.execute_script(
+                "return arguments[0].complete ? arguments[0].naturalWidth : 0", image
+            )
+            if width >= 600:  # the figure is 600 px wide
+                return width
+        return None
+
+    assert wait_for(browser, rendered_image, "the figure artifact as an image") == 600
