@@ -33,6 +33,15 @@ include: "workflow/rules/report.smk"
 include: "workflow/rules/benchmarks.smk"
 
 
+# target rules only gather files: never worth a cluster job
+localrules:
+    all,
+    raw,
+    dataset,
+    models,
+    benchmarks,
+
+
 rule all:
     default_target: True
     input:

@@ -18,8 +18,9 @@ rule benchmark_cosserat:
         seed=config["seed"],
     log:
         "results/logs/benchmark_cosserat.log",
-    # every core reserved, so that no other job shares the machine while it measures
-    threads: workflow.cores
+    # every core, so that no other job shares the machine while it measures (Snakemake caps
+    # threads at --cores; on a cluster the profile sets them)
+    threads: 256
     resources:
         mem_mb=1000,
         runtime=10,

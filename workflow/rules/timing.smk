@@ -21,8 +21,9 @@ rule timing:
         "results/logs/timing.log",
     benchmark:
         "results/benchmarks/rules/timing.tsv"
-    # every core reserved, so that no other job shares the machine while it measures
-    threads: workflow.cores
+    # every core, so that no other job shares the machine while it measures (Snakemake caps
+    # threads at --cores; on a cluster the profile sets them)
+    threads: 256
     resources:
         mem_mb=3000,
         runtime=10,

@@ -1,0 +1,154 @@
+"""The cluster profile for real: a one-node SLURM cluster on this machine (slurmctld, slurmd,
+munge; tools/slurm-cluster.sh) runs the small config end to end through
+workflow/profiles/slurm, every job an sbatch job, all of them tracking through one MLflow
+server backed by a database.
+
+Needs root and Debian's slurm-wlm and munge (tools/setup-system.sh, which .ci/run calls).
+Outside CI a machine without them skips this test, saying so; in CI it must run.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+from conftest import REPO
+from mlflow.tracking import MlflowClient
+
+CLUSTER = REPO / "tools" / "slurm-cluster.sh"
+NEEDED = ["slurmctld", "slurmd", "munged", "sbatch", "squeue"]
+missing = [tool for tool in NEEDED if shutil.which(tool) is None]
+reason = None
+if missing:
+    reason = f"{', '.join(missing)} not installed (tools/setup-system.sh as root)"
+elif os.geteuid() != 0:
+    reason = "starting a SLURM cluster needs root"
+if reason and not os.environ.get("CI"):
+    pytest.skip(reason, allow_module_level=True)
+
+pytestmark = pytest.mark.slow
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def cluster(tmp_path):
+    folder = tmp_path / "cluster"
+    started = subprocess.run(
+        [str(CLUSTER), "start", str(folder)], capture_output=True, text=True, timeout=120
+    )
+    assert started.returncode == 0, started.stdout + started.stderr
+    yield folder / "slurm.conf"
+    subprocess.run([str(CLUSTER), "stop", str(folder)], capture_output=True, timeout=60)
+
+
+@pytest.fixture
+def tracking_server(tmp_path):
+    """`mlflow server` on a SQLite database, serving artifacts: what all jobs report to."""
+    port = free_port()
+    log = open(tmp_path / "mlflow-server.log", "w")
+    server = subprocess.Popen(
+        [
+            str(Path(sys.executable).with_name("mlflow")),
+            "server",
+            "--backend-store-uri",
+            f"sqlite:///{tmp_path / 'server.db'}",
+            "--serve-artifacts",
+            "--artifacts-destination",
+            str(tmp_path / "server-artifacts"),
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--workers",
+            "1",
+        ],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    uri = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 90
+    while True:
+        try:
+            with urllib.request.urlopen(f"{uri}/health", timeout=2) as answer:
+                if answer.status == 200:
+                    break
+        except OSError:
+            pass
+        if server.poll() is not None or time.monotonic() > deadline:
+            server.kill()
+            raise AssertionError((tmp_path / "mlflow-server.log").read_text()[-2000:])
+        time.sleep(0.5)
+    yield uri
+    server.terminate()
+    try:
+        server.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        server.kill()
+    log.close()
+
+
+def test_the_small_config_runs_end_to_end_on_slurm(tmp_path, cluster, tracking_server):
+    workdir = tmp_path / "work"
+    env = os.environ | {"SLURM_CONF": str(cluster), "MLFLOW_TRACKING_URI": tracking_server}
+    command = [
+        str(Path(sys.executable).with_name("snakemake")),
+        "-s",
+        str(REPO / "Snakefile"),
+        "-d",
+        str(workdir),
+        "--workflow-profile",
+        str(REPO / "workflow" / "profiles" / "slurm"),
+        "--configfile",
+        str(REPO / "config" / "small.yaml"),
+        # this test cluster keeps no accounting: follow jobs with squeue, no account to charge
+        "--slurm-status-command",
+        "squeue",
+        "--slurm-no-account",
+        "--slurm-init-seconds-before-status-checks",
+        "2",
+        "--slurm-keep-successful-logs",
+        "--jobs",
+        "4",
+    ]
+    workdir.mkdir()
+    result = subprocess.run(
+        command, env=env, cwd=workdir, capture_output=True, text=True, timeout=1800
+    )
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-5000:]
+    results = workdir / "results"
+    assert (results / "report.html").stat().st_size > 100_000
+    # every job went through SLURM: one sbatch job per rule instance, all completed
+    jobs = subprocess.run(
+        ["squeue", "--states=all", "--noheader", "--format=%j|%T", "--user=root"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    ).stdout.split()
+    states = [line.split("|")[1] for line in jobs]
+    assert len(jobs) >= 20 and set(states) == {"COMPLETED"}, jobs
+    slurm_logs = list((workdir / ".snakemake" / "slurm_logs").rglob("*.log"))
+    rules = {p.parent.name.removeprefix("rule_") for p in slurm_logs}
+    assert {"simulate_shard", "train_model", "timing", "ik", "planning", "report"} <= rules
+    # and all of them tracked through the one server
+    client = MlflowClient(tracking_uri=tracking_server)
+    experiment = client.get_experiment_by_name("tdcr-mdn-reproduction")
+    runs = client.search_runs([experiment.experiment_id])
+    parent = next(r for r in runs if r.info.run_name == "reproduction")
+    children = [r for r in runs if r.data.tags.get("mlflow.parentRunId") == parent.info.run_id]
+    assert len(children) == 3 and all("test_nll" in c.data.metrics for c in children)
+    assert "planning.nominal_bound" in client.get_run(parent.info.run_id).data.metrics
+    assert "report.html" in {a.path for a in client.list_artifacts(parent.info.run_id)}
+    assert not (results / "mlflow.db").exists()  # nothing tracked beside the server
