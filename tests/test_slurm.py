@@ -139,8 +139,8 @@ def test_the_small_config_runs_end_to_end_on_slurm(tmp_path, cluster, tracking_s
     ).stdout.split()
     states = [line.split("|")[1] for line in jobs]
     assert len(jobs) >= 20 and set(states) == {"COMPLETED"}, jobs
-    slurm_logs = list((workdir / ".snakemake" / "slurm_logs").rglob("*.log"))
-    rules = {p.parent.name.removeprefix("rule_") for p in slurm_logs}
+    logs = workdir / ".snakemake" / "slurm_logs"  # rule_<name>/[<wildcards>/]<job>.log
+    rules = {p.relative_to(logs).parts[0].removeprefix("rule_") for p in logs.rglob("*.log")}
     assert {"simulate_shard", "train_model", "timing", "ik", "planning", "report"} <= rules
     # and all of them tracked through the one server
     client = MlflowClient(tracking_uri=tracking_server)

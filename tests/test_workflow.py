@@ -170,6 +170,15 @@ def test_small_config_end_to_end(tmp_path):
     # a second run has nothing to do
     again = snakemake(tmp_path, "all", "benchmarks", "-n", "--configfile", SMALL)
     assert "Nothing to be done" in again.stdout + again.stderr
+    # a lost output is remade with what depends on it, nothing else
+    (results / "planning" / "planning.json").unlink()
+    redo = snakemake(tmp_path, "all", "-n", "--configfile", SMALL)
+    planned = {
+        line.split()[1].rstrip(":")
+        for line in redo.stdout.splitlines()
+        if line.split()[:1] in (["rule"], ["localrule"])
+    }
+    assert planned == {"planning", "report", "all"}, planned
     # pointed at a recorded raw directory, the pipeline skips the simulation
     recorded = tmp_path / "recorded"
     shutil.copytree(results / "raw", recorded)

@@ -397,8 +397,9 @@ def render(values: dict[str, Any], figures: dict[str, Path], config_source: str,
         f"<p>{html.escape(pl['environment']['source'])}, {pl['environment']['triangles']:,} "
         f"triangles; roadmap {pl['roadmap']['nodes']} nodes, {pl['roadmap']['edges']} edges; "
         f"{len(pl['history'])} BO iterations, {pl['optimised']['accepted_iterations']} accepted; "
-        f"state bound {pl['state_bound_ms']:.2f} ms; stage {pl['seconds']['total']:.1f} s. The "
-        f"bound holds against Monte Carlo: nominal {pl['nominal']['bound_holds']}, optimised "
+        f"state bound {pl['state_bound_ms']:.2f} ms median; stage "
+        f"{pl['seconds']['total']:.1f} s. The bound holds against Monte Carlo: nominal "
+        f"{pl['nominal']['bound_holds']}, optimised "
         f"{pl['optimised']['bound_holds']}.</p>",
         "<h2>Figures</h2>",
     ]

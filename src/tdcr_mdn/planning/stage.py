@@ -45,14 +45,17 @@ class PlanningSettings:
 
 
 class StateBound:
-    """A state's bound (Eq. 9) from the compiled forward pass; 1 for an invalid state."""
+    """A state's bound (Eq. 9) from the compiled forward pass; 1 for an invalid state. Keeps
+    the wall time of every call (the kernels are compiled, or loaded from numba's cache, by a
+    first call at construction, which is not counted)."""
 
     def __init__(self, model: TrainedModel, environment: Environment, radius: float):
         self.fast = FastGMM(model)
         self.environment = environment
         self.radius = radius
-        self.calls = 0
-        self.seconds = 0.0
+        self.seconds: list[float] = []
+        limits = model.normalisation.limits
+        state_bound(self.gmm(limits.mean(axis=1)), environment, radius)
 
     def gmm(self, q: np.ndarray) -> GaussianMixture:
         weights, means, u = self.fast(np.asarray(q, dtype=float))
@@ -61,8 +64,7 @@ class StateBound:
     def __call__(self, q: np.ndarray) -> float:
         began = time.perf_counter()
         value, _ = state_bound(self.gmm(q), self.environment, self.radius)
-        self.seconds += time.perf_counter() - began
-        self.calls += 1
+        self.seconds.append(time.perf_counter() - began)
         return value
 
 
@@ -154,7 +156,8 @@ def plan(
             "accepted_iterations": sum(h["accepted"] for h in result.history),
         },
         "reduction": 1.0 - optimised_bound / nominal_bound if nominal_bound > 0 else 0.0,
-        "state_bound_ms": 1e3 * bound_of.seconds / max(1, bound_of.calls),
+        "state_bound_ms": 1e3 * float(np.median(bound_of.seconds)),
+        "state_bound_calls": len(bound_of.seconds),
         "seconds": {
             "prm": prm_seconds,
             "optimisation": bo_seconds,
