@@ -2,8 +2,8 @@
 
 Torch spends tens of microseconds per call on dispatch for a network this small; the same
 arithmetic in a numba-compiled loop takes a few. :class:`FastGMM` copies a trained model's
-weights and returns the mixture in metres, identical to ``TrainedModel.gmm`` up to float32
-rounding (the weights are kept in float64 here).
+weights and returns the mixture in metres, equal to ``TrainedModel.gmm`` up to float32 rounding
+(it computes in float32, as torch does for this network; the outputs are float64 arrays).
 """
 
 from __future__ import annotations
@@ -21,9 +21,12 @@ from tdcr_mdn.mdn.train import TrainedModel
 def _forward(x, params, layout, work, weights_out, means_out, precision_out):
     """One configuration: scaled input -> trunk (SiLU) -> heads -> mixture in metres.
 
-    params holds, flat: lo, span (inputs), centre, scale (points), then per trunk layer its
-    weight matrix and bias, then the heads' (means, precision, logits); layout holds
-    (inputs, trunk layers, K, widths of the trunk layers...). work is scratch (2 x width).
+    float32 throughout, as the network was trained: params holds, flat, lo and span (inputs),
+    centre and scale (points), then per trunk layer its weight matrix transposed (inputs x
+    outputs, so that the inner loop runs over contiguous outputs and vectorises) and its bias,
+    then the three heads as one transposed matrix (means 3K, precision 6K, logits K) and their
+    biases; layout holds (inputs, trunk layers, K, widths of the trunk layers...). work is
+    scratch (2 x max(width, 10 K)).
     """
     n_in, n_trunk, k = layout[0], layout[1], layout[2]
     lo, span = params[0:n_in], params[n_in : 2 * n_in]
@@ -33,41 +36,34 @@ def _forward(x, params, layout, work, weights_out, means_out, precision_out):
     for i in range(n_in):
         cur[i] = 2.0 * (x[i] - lo[i]) / span[i] - 1.0
     width = n_in
-    for layer in range(n_trunk):
-        rows = layout[3 + layer]
-        w = params[offset : offset + rows * width].reshape((rows, width))
+    for layer in range(n_trunk + 1):
+        rows = layout[3 + layer] if layer < n_trunk else 10 * k
+        wt = params[offset : offset + rows * width].reshape((width, rows))
         offset += rows * width
-        z = w @ cur[:width]  # BLAS matrix-vector product
         for r in range(rows):
-            v = z[r] + params[offset + r]
-            nxt[r] = v / (1.0 + math.exp(-v))  # SiLU
+            nxt[r] = params[offset + r]
         offset += rows
+        for c in range(width):
+            v = cur[c]
+            for r in range(rows):
+                nxt[r] += wt[c, r] * v
+        if layer < n_trunk:
+            for r in range(rows):
+                z = nxt[r]
+                nxt[r] = z / (np.float32(1.0) + np.exp(-z))  # SiLU, in float32
         width = rows
         cur, nxt = nxt, cur
-    h = cur[:width]
-    wm = params[offset : offset + 3 * k * width].reshape((3 * k, width))
-    offset += 3 * k * width
-    means = wm @ h
     for j in range(k):
         for a in range(3):
-            means_out[j, a] = (means[3 * j + a] + params[offset + 3 * j + a]) * scale[a] + centre[a]
-    offset += 3 * k
-    wp = params[offset : offset + 6 * k * width].reshape((6 * k, width))
-    offset += 6 * k * width
-    precision = wp @ h
+            means_out[j, a] = cur[3 * j + a] * scale[a] + centre[a]
     for j in range(6 * k):
-        precision_out[j // 6, j % 6] = precision[j] + params[offset + j]
-    offset += 6 * k
-    wl = params[offset : offset + k * width].reshape((k, width))
-    offset += k * width
-    logits = wl @ h
-    peak = -1e300
-    for j in range(k):
-        logits[j] += params[offset + j]
-        peak = max(peak, logits[j])
+        precision_out[j // 6, j % 6] = cur[3 * k + j]
+    peak = cur[9 * k]
+    for j in range(1, k):
+        peak = max(peak, cur[9 * k + j])
     total = 0.0
     for j in range(k):
-        weights_out[j] = math.exp(logits[j] - peak)
+        weights_out[j] = math.exp(cur[9 * k + j] - peak)
         total += weights_out[j]
     for j in range(k):
         weights_out[j] /= total
@@ -82,16 +78,16 @@ class FastGMM:
         norm = model.normalisation
         linear = [m for m in net.trunk if hasattr(m, "weight")]
 
-        def flat(m):
-            return [
-                m.weight.detach().double().numpy().ravel(),
-                m.bias.detach().double().numpy().ravel(),
-            ]
+        def weights(*modules):
+            matrix = np.concatenate([m.weight.detach().double().numpy() for m in modules])
+            bias = np.concatenate([m.bias.detach().double().numpy() for m in modules])
+            return [matrix.T.ravel(), bias]
 
         parts = [norm.limits[:, 0], norm.limits[:, 1] - norm.limits[:, 0], norm.centre, norm.scale]
-        for m in [*linear, net.means, net.precision, net.logits]:
-            parts += flat(m)
-        self._params = np.ascontiguousarray(np.concatenate(parts), dtype=np.float64)
+        for m in linear:
+            parts += weights(m)
+        parts += weights(net.means, net.precision, net.logits)
+        self._params = np.ascontiguousarray(np.concatenate(parts), dtype=np.float32)
         self.n_tendons = norm.limits.shape[0]
         self.components = net.components
         self.scale = norm.scale.copy()
@@ -99,7 +95,8 @@ class FastGMM:
         self._layout = np.array(
             [self.n_tendons, len(linear), self.components, *widths], dtype=np.int64
         )
-        self._work = np.zeros((2, max([self.n_tendons, *widths])))
+        size = max([self.n_tendons, *widths, 10 * self.components])
+        self._work = np.zeros((2, size), dtype=np.float32)
         self.weights = np.zeros(self.components)
         self.means = np.zeros((self.components, 3))
         self.precision = np.zeros((self.components, 6))
