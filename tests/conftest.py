@@ -1,8 +1,15 @@
-"""Shared fixtures: the repository layout, the paper's robot, and small spec builders."""
+"""Shared fixtures and helpers: the repository layout, the paper's robot, small spec builders,
+the command line, and an MLflow UI or server on a free port."""
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
 from pathlib import Path
 
 import pytest
@@ -52,3 +59,48 @@ def paper_rod(paper_spec):
 
 def rod_from(tendons: list[dict], **backbone) -> CosseratRod:
     return CosseratRod(robot_spec_from_dict(spec_dict(tendons, **backbone), "<test spec>"))
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    """`tdcr-mdn ARGS` from this environment, output captured."""
+    cli = str(Path(sys.executable).with_name("tdcr-mdn"))
+    return subprocess.run([cli, *args], capture_output=True, text=True, timeout=300)
+
+
+@contextlib.contextmanager
+def mlflow_process(subcommand: list[str], log_path: Path, cwd: Path | None = None):
+    """`mlflow SUBCOMMAND --host 127.0.0.1 --port <free>` (ui or server), yielding its URL once
+    /health answers; stopped on exit. Its output goes to log_path."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    mlflow = str(Path(sys.executable).with_name("mlflow"))
+    with open(log_path, "w") as log:
+        process = subprocess.Popen(
+            [mlflow, *subcommand, "--host", "127.0.0.1", "--port", str(port)],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            cwd=cwd,
+        )
+        url = f"http://127.0.0.1:{port}"
+        deadline = time.monotonic() + 90
+        try:
+            while True:
+                try:
+                    with urllib.request.urlopen(f"{url}/health", timeout=2) as answer:
+                        if answer.status == 200:
+                            break
+                except OSError:
+                    pass
+                if process.poll() is not None or time.monotonic() > deadline:
+                    raise AssertionError(
+                        f"mlflow {subcommand[0]} did not start: " + log_path.read_text()[-2000:]
+                    )
+                time.sleep(0.5)
+            yield url
+        finally:
+            process.terminate()
+            try:
+                process.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                process.kill()

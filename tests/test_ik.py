@@ -5,14 +5,12 @@ with its baselines, and the `tdcr-mdn ik` command."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pandas as pd
 import pytest
 import torch
-from conftest import PAPER_ROBOT
+from conftest import PAPER_ROBOT, run_cli
 from torch import nn
 
 from tdcr_mdn.errors import TdcrError
@@ -246,12 +244,6 @@ def test_the_evaluation_reports_every_method_and_its_figures(tmp_path):
     assert [s["quantile"] for s in shown] == [0.0, 50.0, 100.0]  # 3 cases: 0/25->0, 50, 75/100
     for name in ("fig8.png", "fig9.png"):
         assert (tmp_path / name).stat().st_size > 20_000
-
-
-def run_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "tdcr_mdn.cli", *args], capture_output=True, text=True, timeout=120
-    )
 
 
 def test_the_ik_command_prints_its_json_contract(tmp_path):

@@ -4,14 +4,13 @@ model folders, mode collapse, the choice of K, and the train / evaluate / gmm co
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 import torch
+from conftest import run_cli
 from scipy.stats import multivariate_normal
 
 from tdcr_mdn.errors import TdcrError
@@ -264,11 +263,6 @@ def test_bad_input_gives_clear_errors(tmp_path):
         load_split(tmp_path / "ds", "train")
     with pytest.raises(TdcrError, match="not a model folder"):
         load_model(tmp_path)
-
-
-def run_cli(*args: str) -> subprocess.CompletedProcess:
-    cli = str(Path(sys.executable).with_name("tdcr-mdn"))
-    return subprocess.run([cli, *args], capture_output=True, text=True, timeout=300)
 
 
 def test_train_evaluate_and_gmm_commands(tmp_path):

@@ -10,14 +10,11 @@ from __future__ import annotations
 
 import os
 import shutil
-import socket
-import subprocess
-import sys
 import time
-import urllib.request
 from pathlib import Path
 
 import pytest
+from conftest import mlflow_process
 
 from tdcr_mdn.figures import plt
 from tdcr_mdn.tracking import Tracker
@@ -30,12 +27,6 @@ if MISSING and not os.environ.get("CI"):
         "tools/setup-system.sh as root)",
         allow_module_level=True,
     )
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture
@@ -65,37 +56,9 @@ def store(tmp_path):
 @pytest.fixture
 def server(store, tmp_path):
     uri, experiment_id, run_id = store
-    port = free_port()
-    mlflow = str(Path(sys.executable).with_name("mlflow"))
-    log = open(tmp_path / "mlflow-ui.log", "w")
-    process = subprocess.Popen(
-        [mlflow, "ui", "--backend-store-uri", uri, "--host", "127.0.0.1", "--port", str(port)],
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        cwd=tmp_path,
-    )
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 90
-    while True:
-        try:
-            with urllib.request.urlopen(f"{base}/health", timeout=2) as answer:
-                if answer.status == 200:
-                    break
-        except OSError:
-            pass
-        if process.poll() is not None or time.monotonic() > deadline:
-            process.kill()
-            raise AssertionError(
-                "mlflow ui did not start: " + (tmp_path / "mlflow-ui.log").read_text()[-2000:]
-            )
-        time.sleep(0.5)
-    yield base, experiment_id, run_id
-    process.terminate()
-    try:
-        process.wait(timeout=20)
-    except subprocess.TimeoutExpired:
-        process.kill()
-    log.close()
+    command = ["ui", "--backend-store-uri", uri]  # as the README starts it
+    with mlflow_process(command, tmp_path / "mlflow-ui.log", cwd=tmp_path) as base:
+        yield base, experiment_id, run_id
 
 
 @pytest.fixture

@@ -6,13 +6,12 @@ from __future__ import annotations
 
 import itertools
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 import torch
 import trimesh
+from conftest import run_cli
 from scipy.stats import norm
 
 from tdcr_mdn.errors import TdcrError
@@ -277,12 +276,6 @@ def test_the_stage_plans_optimises_and_checks(tmp_path):
     tiny = chest_cavity(CavitySettings(semi_axes=(0.05, 0.05, 0.05), centre=(0, 0, 0.02)))
     with pytest.raises(TdcrError, match=r"planning\.start: .* the means of components"):
         plan(model, tiny, blocked)
-
-
-def run_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "tdcr_mdn.cli", *args], capture_output=True, text=True, timeout=120
-    )
 
 
 def test_the_collision_probability_command(tmp_path):
