@@ -341,3 +341,22 @@ def test_the_compiled_forward_pass_equals_the_torch_model():
         )
     with pytest.raises(TdcrError, match="takes 2 displacements, got 3"):
         fast(np.zeros(3))
+    # other input types are converted, not compiled for: a list, float32, a strided view
+    d = np.array([[0.01, 0.0], [0.02, 0.0]])
+    expected = fast(d[:, 0].copy())[1].copy()
+    for other in (d[:, 0], d[:, 0].astype(np.float32), [0.01, 0.02]):
+        np.testing.assert_allclose(fast(other)[1], expected, rtol=1e-6)
+
+
+def test_the_compiled_silu_matches_the_closed_form_over_the_float32_range():
+    from tdcr_mdn.mdn.fast import _silu
+
+    z = np.concatenate([np.linspace(-200, 200, 40001), [-87.5, -1e-3, 0.0, 1e-30, 88.7]])
+    z = z.astype(np.float32)
+    got = z.copy()
+    _silu(got, np.empty_like(z), np.empty_like(z))
+    exact = z.astype(np.float64) / (1.0 + np.exp(-z.astype(np.float64)))
+    # a few float32 ulps; magnitudes below 1e-20 flushed to zero (no subnormal products)
+    np.testing.assert_allclose(got, exact, rtol=3e-7, atol=1e-20)
+    assert np.all(got[np.abs(exact) < 1e-20] == 0)
+    assert np.all(np.isfinite(got))

@@ -4,6 +4,12 @@ Torch spends tens of microseconds per call on dispatch for a network this small;
 arithmetic in a numba-compiled loop takes a few. :class:`FastGMM` copies a trained model's
 weights and returns the mixture in metres, equal to ``TrainedModel.gmm`` up to float32 rounding
 (it computes in float32, as torch does for this network; the outputs are float64 arrays).
+
+Where the time goes, for the paper-scale network (4 -> 3 x 128 -> 80): streaming the 170 kB
+of weights through the core (they fit the L2 cache, not L1) and the SiLU's exponentials.
+The exponential is computed here by range reduction and a polynomial that the compiler
+vectorises (libm's scalar ``expf`` cost a third of the call), and the call takes few arguments,
+because numba's dispatch checks each one.
 """
 
 from __future__ import annotations
@@ -11,106 +17,174 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import torch
 from numba import njit
 
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.mdn.train import TrainedModel
 
+# exp(-z) = 2**k exp(r): k = round(-z / ln 2), r = -z - k ln 2 with ln 2 split in two (Cody and
+# Waite) so that k ln2_high is exact in float32 and r keeps its digits; exp(r) by its Taylor
+# series to degree 7 on |r| <= ln(2)/2 (truncation error below 0.35**8 / 8! < 5e-9 relative).
+_LN2_HIGH = np.float32(0.693359375)  # 9 significant bits: k * _LN2_HIGH is exact for |k| < 2**15
+_LN2_LOW = np.float32(math.log(2.0) - 0.693359375)
+_INV_LN2 = np.float32(1.0 / math.log(2.0))
+_T0, _T1, _T2, _T3, _T4, _T5, _T6, _T7 = (np.float32(1.0 / math.factorial(n)) for n in range(8))
+# no reassociation here (it would undo the split); the matrix products below need it
+_FLUSH_BELOW = np.float32(1e-20)
+_NO_REASSOCIATION = {"nnan", "ninf", "nsz", "contract", "afn"}
 
-@njit(cache=True, fastmath=True, error_model="numpy")
-def _forward(x, params, layout, work, weights_out, means_out, precision_out):
+
+@njit(cache=True, fastmath=_NO_REASSOCIATION, error_model="numpy", boundscheck=False)
+def _silu(z, scale_bits, poly):
+    """z <- z * sigmoid(z) = z / (1 + exp(-z)) in place, in float32, in two loops that
+    vectorise: exp(-z) = 2**k exp(r) as above, 2**k built in the exponent bits of
+    ``scale_bits``; k is clamped to the normal floats (z below -87 or above 87, where the SiLU
+    is 0 or z to float32 precision). Outputs below 1e-20 in magnitude become 0."""
+    n = z.size
+    exponent = scale_bits.view(np.int32)
+    for i in range(n):
+        m = -z[i]
+        k = np.floor(m * _INV_LN2 + np.float32(0.5))
+        k = min(max(k, np.float32(-126.0)), np.float32(126.0))
+        r = (m - k * _LN2_HIGH) - k * _LN2_LOW
+        p = _T7
+        p = p * r + _T6
+        p = p * r + _T5
+        p = p * r + _T4
+        p = p * r + _T3
+        p = p * r + _T2
+        p = p * r + _T1
+        p = p * r + _T0
+        exponent[i] = (np.int32(k) + np.int32(127)) << 23
+        poly[i] = p
+    for i in range(n):
+        v = z[i] / (np.float32(1.0) + poly[i] * scale_bits[i])
+        # flush |SiLU| < 1e-20 (z below about -50) to zero: such a unit's products with the next
+        # layer's weights would be subnormal floats, which cost the CPU ~100 cycles each
+        z[i] = v if abs(v) >= _FLUSH_BELOW else np.float32(0.0)
+
+
+@njit(
+    "void(float64[::1], float32[::1], int64[::1], float32[:, ::1], float64[::1])",
+    cache=True,
+    fastmath=True,
+    error_model="numpy",
+    boundscheck=False,
+)
+def _forward(x, params, layout, work, out):
     """One configuration: scaled input -> trunk (SiLU) -> heads -> mixture in metres.
 
-    float32 throughout, as the network was trained: params holds, flat, lo and span (inputs),
-    centre and scale (points), then per trunk layer its weight matrix transposed (inputs x
-    outputs, so that the inner loop runs over contiguous outputs and vectorises) and its bias,
-    then the three heads as one transposed matrix (means 3K, precision 6K, logits K) and their
-    biases; layout holds (inputs, trunk layers, K, widths of the trunk layers...). work is
-    scratch (2 x max(width, 10 K)).
+    float32 throughout, as the network was trained. params holds, flat: lo and span (inputs),
+    centre and scale (points), then per layer (the trunk's, then the three heads as one: means
+    3K, precision 6K, logits K) its weight matrix, row-major, and its bias, every block starting
+    on a multiple of 16 floats (64 bytes, a cache line) so that the dot products run on aligned
+    vectors. layout holds (inputs, trunk layers, K, then per layer its output width and the
+    offsets of its matrix and bias in params). work is float32 scratch (4 x max(width, 10 K));
+    out (float64, 10 K) receives the weights (K), the means (3 K, m) and the precision factors
+    U (6 K, normalised frame).
     """
     n_in, n_trunk, k = layout[0], layout[1], layout[2]
-    lo, span = params[0:n_in], params[n_in : 2 * n_in]
-    centre, scale = params[2 * n_in : 2 * n_in + 3], params[2 * n_in + 3 : 2 * n_in + 6]
-    offset = 2 * n_in + 6
+    if x.size != n_in:
+        raise ValueError("wrong number of displacements")
     cur, nxt = work[0], work[1]
     for i in range(n_in):
-        cur[i] = 2.0 * (x[i] - lo[i]) / span[i] - 1.0
+        cur[i] = np.float32(2.0) * (np.float32(x[i]) - params[i]) / params[n_in + i] - 1
     width = n_in
     for layer in range(n_trunk + 1):
-        rows = layout[3 + layer] if layer < n_trunk else 10 * k
-        wt = params[offset : offset + rows * width].reshape((width, rows))
-        offset += rows * width
+        rows, matrix, bias = layout[3 + 3 * layer : 6 + 3 * layer]
         for r in range(rows):
-            nxt[r] = params[offset + r]
-        offset += rows
-        for c in range(width):
-            v = cur[c]
-            for r in range(rows):
-                nxt[r] += wt[c, r] * v
+            # a slice, so that the loop index is known non-negative: numba's wrap-around of
+            # negative indices would otherwise turn the loads into gathers
+            w = params[matrix + r * width : matrix + (r + 1) * width]
+            acc = np.float32(0.0)
+            for c in range(width):
+                acc += w[c] * cur[c]
+            nxt[r] = acc + params[bias + r]
         if layer < n_trunk:
-            for r in range(rows):
-                z = nxt[r]
-                nxt[r] = z / (np.float32(1.0) + np.exp(-z))  # SiLU, in float32
+            _silu(nxt[:rows], work[2, :rows], work[3, :rows])
         width = rows
         cur, nxt = nxt, cur
+    centre, scale = params[2 * n_in : 2 * n_in + 3], params[2 * n_in + 3 : 2 * n_in + 6]
     for j in range(k):
         for a in range(3):
-            means_out[j, a] = cur[3 * j + a] * scale[a] + centre[a]
+            out[k + 3 * j + a] = cur[3 * j + a] * scale[a] + centre[a]
     for j in range(6 * k):
-        precision_out[j // 6, j % 6] = cur[3 * k + j]
+        out[4 * k + j] = cur[3 * k + j]
     peak = cur[9 * k]
     for j in range(1, k):
         peak = max(peak, cur[9 * k + j])
     total = 0.0
     for j in range(k):
-        weights_out[j] = math.exp(cur[9 * k + j] - peak)
-        total += weights_out[j]
+        out[j] = math.exp(cur[9 * k + j] - peak)
+        total += out[j]
     for j in range(k):
-        weights_out[j] /= total
+        out[j] /= total
+
+
+def _aligned_float32(values: np.ndarray) -> np.ndarray:
+    """A float32 copy of ``values`` whose first element sits on a 64-byte boundary."""
+    buffer = np.empty(values.size + 16, dtype=np.float32)
+    start = (-buffer.ctypes.data // 4) % 16
+    aligned = buffer[start : start + values.size]
+    aligned[:] = values
+    return aligned
+
+
+_forward.disable_compile()  # one signature: other inputs are converted, not compiled for
 
 
 class FastGMM:
     """The mixture of a trained model at one configuration, in metres: (weights (K,), means
-    (K, 3), U (K, 6) in the normalised frame). ``covariances`` converts U when needed."""
+    (K, 3), U (K, 6) in the normalised frame), views that the next call overwrites.
+    ``covariances`` converts U when needed."""
 
     def __init__(self, model: TrainedModel):
         net = model.network
         norm = model.normalisation
         linear = [m for m in net.trunk if hasattr(m, "weight")]
-
-        def weights(*modules):
-            matrix = np.concatenate([m.weight.detach().double().numpy() for m in modules])
-            bias = np.concatenate([m.bias.detach().double().numpy() for m in modules])
-            return [matrix.T.ravel(), bias]
-
+        layers = [(m.weight, m.bias) for m in linear]
+        heads = (net.means, net.precision, net.logits)
+        layers.append((torch.cat([m.weight for m in heads]), torch.cat([m.bias for m in heads])))
+        n_in = norm.limits.shape[0]
         parts = [norm.limits[:, 0], norm.limits[:, 1] - norm.limits[:, 0], norm.centre, norm.scale]
-        for m in linear:
-            parts += weights(m)
-        parts += weights(net.means, net.precision, net.logits)
-        self._params = np.ascontiguousarray(np.concatenate(parts), dtype=np.float32)
-        self.n_tendons = norm.limits.shape[0]
-        self.components = net.components
+        used = 2 * n_in + 6
+        layout = [n_in, len(linear), net.components]
+
+        def place(block: np.ndarray) -> int:
+            nonlocal used
+            pad = -used % 16
+            parts.extend([np.zeros(pad), block.ravel()])
+            used += pad + block.size
+            return used - block.size
+
+        for weight, bias in layers:
+            weight = weight.detach().double().numpy()
+            layout += [weight.shape[0], place(weight), place(bias.detach().double().numpy())]
+        self._params = _aligned_float32(np.concatenate(parts))
+        self.n_tendons = n_in
+        self.components = k = net.components
         self.scale = norm.scale.copy()
+        self._layout = np.array(layout, dtype=np.int64)
         widths = [m.weight.shape[0] for m in linear]
-        self._layout = np.array(
-            [self.n_tendons, len(linear), self.components, *widths], dtype=np.int64
-        )
-        size = max([self.n_tendons, *widths, 10 * self.components])
-        self._work = np.zeros((2, size), dtype=np.float32)
-        self.weights = np.zeros(self.components)
-        self.means = np.zeros((self.components, 3))
-        self.precision = np.zeros((self.components, 6))
-        self(np.zeros(self.n_tendons))  # compile (or load from the cache) now
+        size = max([n_in, *widths, 10 * k]) + 15
+        size -= size % 16  # every row on a cache line too
+        self._work = _aligned_float32(np.zeros(4 * size)).reshape(4, size)
+        self._out = np.zeros(10 * k)
+        self.weights = self._out[:k]
+        self.means = self._out[k : 4 * k].reshape(k, 3)
+        self.precision = self._out[4 * k :].reshape(k, 6)
 
     def __call__(self, displacements: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        x = displacements
-        if type(x) is not np.ndarray or x.dtype != np.float64:
-            x = np.asarray(x, dtype=np.float64)
-        if x.shape != (self.n_tendons,):
-            raise TdcrError(f"the model takes {self.n_tendons} displacements, got {x.size}")
-        _forward(
-            x, self._params, self._layout, self._work, self.weights, self.means, self.precision
-        )
+        try:
+            _forward(displacements, self._params, self._layout, self._work, self._out)
+        except (TypeError, ValueError):  # not a contiguous float64 vector of the right size
+            x = np.ascontiguousarray(displacements, dtype=np.float64)
+            if x.shape != (self.n_tendons,):
+                raise TdcrError(
+                    f"the model takes {self.n_tendons} displacements, got {x.size}"
+                ) from None
+            _forward(x, self._params, self._layout, self._work, self._out)
         return self.weights, self.means, self.precision
 
     def covariances(self) -> np.ndarray:
