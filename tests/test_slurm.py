@@ -1,9 +1,11 @@
 """The cluster profile for real: a one-node SLURM cluster on this machine (slurmctld, slurmd,
-munge; tools/slurm-cluster.sh) runs the small config end to end through
-workflow/profiles/slurm, every job an sbatch job, all of them tracking through one MLflow
-server backed by a database.
+munge, and accounting through slurmdbd on MariaDB; tools/slurm-cluster.sh) runs the small
+config end to end through workflow/profiles/slurm, as a site would: the profile as shipped plus
+the site's account, jobs followed with sacct, every job an sbatch job, all of them tracking
+through one MLflow server backed by a database.
 
-Needs root and Debian's slurm-wlm and munge (tools/setup-system.sh, which .ci/run calls).
+Needs root and Debian's slurm-wlm, slurmdbd, munge and mariadb-server (tools/setup-system.sh,
+which .ci/run calls).
 Outside CI a machine without them skips this test, saying so; in CI it must run.
 """
 
@@ -16,11 +18,13 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 from conftest import REPO, mlflow_process
 from mlflow.tracking import MlflowClient
 
 CLUSTER = REPO / "tools" / "slurm-cluster.sh"
-NEEDED = ["slurmctld", "slurmd", "munged", "sbatch", "squeue"]
+ACCOUNT = "tdcr-test"  # the account tools/slurm-cluster.sh creates
+NEEDED = ["slurmctld", "slurmd", "slurmdbd", "munged", "mariadbd", "sbatch", "sacct"]
 missing = [tool for tool in NEEDED if shutil.which(tool) is None]
 reason = None
 if missing:
@@ -61,6 +65,17 @@ def tracking_server(tmp_path):
         yield uri
 
 
+def site_profile(folder: Path, account: str) -> Path:
+    """The shipped SLURM profile with the one edit its comments ask of a site: the account."""
+    profile = yaml.safe_load(
+        (REPO / "workflow" / "profiles" / "slurm" / "profile.yaml").read_text()
+    )
+    profile["default-resources"]["slurm_account"] = account
+    folder.mkdir()
+    (folder / "profile.yaml").write_text(yaml.safe_dump(profile))
+    return folder
+
+
 def test_the_small_config_runs_end_to_end_on_slurm(tmp_path, cluster, tracking_server):
     workdir = tmp_path / "work"
     env = os.environ | {"SLURM_CONF": str(cluster), "MLFLOW_TRACKING_URI": tracking_server}
@@ -71,13 +86,9 @@ def test_the_small_config_runs_end_to_end_on_slurm(tmp_path, cluster, tracking_s
         "-d",
         str(workdir),
         "--workflow-profile",
-        str(REPO / "workflow" / "profiles" / "slurm"),
+        str(site_profile(tmp_path / "profile", ACCOUNT)),
         "--configfile",
         str(REPO / "config" / "small.yaml"),
-        # this test cluster keeps no accounting: follow jobs with squeue, no account to charge
-        "--slurm-status-command",
-        "squeue",
-        "--slurm-no-account",
         "--slurm-init-seconds-before-status-checks",
         "2",
         "--slurm-keep-successful-logs",
@@ -91,16 +102,18 @@ def test_the_small_config_runs_end_to_end_on_slurm(tmp_path, cluster, tracking_s
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-5000:]
     results = workdir / "results"
     assert (results / "report.html").stat().st_size > 100_000
-    # every job went through SLURM: one sbatch job per rule instance, all completed
+    # every job went through SLURM and its accounting: one sbatch job per rule instance, all
+    # completed, all charged to the site's account
     jobs = subprocess.run(
-        ["squeue", "--states=all", "--noheader", "--format=%j|%T", "--user=root"],
+        "sacct -X --allusers --noheader --parsable2 --starttime now-1day "
+        "--format=JobName,State,Account".split(),
         env=env,
         capture_output=True,
         text=True,
         timeout=60,
     ).stdout.split()
-    states = [line.split("|")[1] for line in jobs]
-    assert len(jobs) >= 20 and set(states) == {"COMPLETED"}, jobs
+    records = {tuple(line.split("|")[1:]) for line in jobs}
+    assert len(jobs) >= 20 and records == {("COMPLETED", ACCOUNT)}, jobs
     logs = workdir / ".snakemake" / "slurm_logs"  # rule_<name>/[<wildcards>/]<job>.log
     rules = {p.relative_to(logs).parts[0].removeprefix("rule_") for p in logs.rglob("*.log")}
     assert {"simulate_shard", "train_model", "timing", "ik", "planning", "report"} <= rules
