@@ -45,6 +45,7 @@ train:
   hidden: 128
   depth: 3
   learning_rate: 0.003
+  learning_rate_schedule: cosine   # down to learning_rate / 100 over the epochs; or constant
   points_per_configuration: 256
   batch_configurations: 32
   epochs: 150

@@ -209,6 +209,39 @@ def test_save_and_load_give_identical_outputs(tmp_path):
     assert dataset_nll(model, test) == dataset_nll(again, test)
 
 
+def test_the_cosine_schedule_falls_from_the_learning_rate_to_a_hundredth(tmp_path):
+    from tdcr_mdn.mdn.train import learning_rate_factor
+
+    factors = [learning_rate_factor("cosine", step, 101) for step in range(101)]
+    assert factors[0] == 1.0 and factors[-1] == pytest.approx(0.01)
+    assert factors[50] == pytest.approx((1.0 + 0.01) / 2)  # half-way down the cosine
+    assert factors[25] == pytest.approx(0.01 + 0.99 * (1 + np.cos(np.pi / 4)) / 2)
+    assert np.all(np.diff(factors) < 0)
+    assert {learning_rate_factor("constant", step, 101) for step in range(101)} == {1.0}
+    with pytest.raises(TdcrError, match="learning_rate_schedule: 'linear' is not one of"):
+        TrainSettings(learning_rate_schedule="linear")
+
+    # and training follows it: the last step of the last epoch runs at a hundredth
+    d = np.random.default_rng(3).uniform(-0.01, 0.04, (12, 2))
+    write_synthetic(tmp_path / "ds", d, sample_known, 50)
+    data, metadata = load_split(tmp_path / "ds", "train")
+    for schedule, last in (("cosine", 0.01), ("constant", 1.0)):
+        settings = TrainSettings(
+            components=1,
+            hidden=8,
+            depth=1,
+            epochs=4,
+            patience=10,
+            points_per_configuration=8,
+            batch_configurations=4,
+            learning_rate=0.002,
+            learning_rate_schedule=schedule,
+        )
+        rates = train(data, robot_limits(metadata), settings).history["learning_rate"]
+        assert len(rates) == 4 and rates[-1] == pytest.approx(0.002 * last)
+        assert rates == sorted(rates, reverse=True)
+
+
 def test_collapsed_components_are_counted():
     from tdcr_mdn.mdn.data import Normalisation
     from tdcr_mdn.mdn.train import TrainedModel

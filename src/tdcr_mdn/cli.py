@@ -80,6 +80,7 @@ def _train(args: argparse.Namespace) -> int:
             "hidden": args.hidden,
             "depth": args.depth,
             "learning_rate": args.learning_rate,
+            "learning_rate_schedule": args.learning_rate_schedule,
             "patience": args.patience,
             "points_per_configuration": args.points_per_configuration,
             "batch_configurations": args.batch_configurations,
@@ -256,6 +257,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--hidden", type=int)
     tr.add_argument("--depth", type=int)
     tr.add_argument("--learning-rate", type=float)
+    tr.add_argument("--learning-rate-schedule", choices=["cosine", "constant"])
     tr.add_argument("--patience", type=int)
     tr.add_argument("--points-per-configuration", type=int)
     tr.add_argument("--batch-configurations", type=int)

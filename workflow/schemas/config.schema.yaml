@@ -273,6 +273,14 @@ properties:
           - {type: number, exclusiveMinimum: 0}
           - {type: array, minItems: 1, items: {type: number, exclusiveMinimum: 0}}
         default: 0.1
+      learning_rate_schedule:
+        description: >-
+          the step size over training: cosine (from learning_rate down to a hundredth of it
+          over the epochs) or constant (a list sweeps it)
+        anyOf:
+          - {enum: [cosine, constant]}
+          - {type: array, minItems: 1, items: {enum: [cosine, constant]}}
+        default: cosine
       collapse_threshold:
         type: number
         exclusiveMinimum: 0

@@ -1,9 +1,10 @@
 """Training, evaluation and model folders of the mixture density network.
 
 Training minimises the mean NLL per point with Adam over minibatches of configurations, a fixed
-number of points sampled from each configuration's cloud; a validation split carved from the
-training configurations (never the test set) decides early stopping, and the best epoch's
-weights are kept. Every NLL reported is in nats per point with points in metres.
+number of points sampled from each configuration's cloud; by default the step size decays
+along a cosine from ``learning_rate`` to a hundredth of it over the epochs. A validation split
+carved from the training configurations (never the test set) decides early stopping, and the
+best epoch's weights are kept. Every NLL reported is in nats per point with points in metres.
 
 A model folder is self-contained: ``model.pt`` (weights) and ``model.json`` (architecture,
 normalisation, tendon count and limits, training settings and history).
@@ -32,6 +33,22 @@ from tdcr_mdn.mdn.data import (
 )
 from tdcr_mdn.mdn.model import MixtureDensityNetwork, covariances, mixture_log_density
 
+LEARNING_RATE_SCHEDULES = ("cosine", "constant")
+FINAL_LEARNING_RATE_FRACTION = 0.01  # where the cosine ends, relative to learning_rate
+
+
+def learning_rate_factor(schedule: str, step: int, total_steps: int) -> float:
+    """The step size of optimiser step ``step`` (0-based) of ``total_steps``, relative to
+    ``learning_rate``: 1 throughout for "constant"; for "cosine", 1 at the first step falling
+    along half a cosine to FINAL_LEARNING_RATE_FRACTION at the last. Small steps at the end
+    settle the weights in the minimum that large ones keep jumping around; on the paper-scale
+    data this halved the IK's tip error against a constant step size (docs/design.md)."""
+    if schedule == "constant":
+        return 1.0
+    progress = min(1.0, step / max(1, total_steps - 1))
+    low = FINAL_LEARNING_RATE_FRACTION
+    return float(low + (1.0 - low) * 0.5 * (1.0 + np.cos(np.pi * progress)))
+
 
 @dataclass(frozen=True)
 class TrainSettings:
@@ -46,11 +63,17 @@ class TrainSettings:
     epochs: int = 200
     patience: int = 25
     validation_fraction: float = 0.1
+    learning_rate_schedule: str = "cosine"
     seed: int = 0
 
     def __post_init__(self):
         if self.components < 1:
             raise TdcrError(f"components: {self.components} must be >= 1")
+        if self.learning_rate_schedule not in LEARNING_RATE_SCHEDULES:
+            raise TdcrError(
+                f"learning_rate_schedule: {self.learning_rate_schedule!r} is not one of "
+                f"{', '.join(LEARNING_RATE_SCHEDULES)}"
+            )
         for name in (
             "hidden",
             "depth",
@@ -187,8 +210,15 @@ def train(
         dtype=torch.float32,
     )
     jacobian = normalisation.log_jacobian
-    history: dict[str, list[float]] = {"train_nll": [], "val_nll": [], "epoch_seconds": []}
+    history: dict[str, list[float]] = {
+        "train_nll": [],
+        "val_nll": [],
+        "learning_rate": [],  # of the epoch's last step
+        "epoch_seconds": [],
+    }
     best = (np.inf, -1, None)
+    steps_per_epoch = -(-len(training) // settings.batch_configurations)
+    total_steps, step = settings.epochs * steps_per_epoch, 0
     began = time.perf_counter()
     for epoch in range(settings.epochs):
         started = time.perf_counter()
@@ -202,6 +232,10 @@ def train(
                 dtype=torch.float32,
             )
             loss = _batch_nll(network, train_inputs[rows], points, jacobian)
+            factor = learning_rate_factor(settings.learning_rate_schedule, step, total_steps)
+            for group in optimiser.param_groups:
+                group["lr"] = settings.learning_rate * factor
+            step += 1
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
@@ -213,6 +247,7 @@ def train(
         train_nll = float(np.average(losses, weights=weights))
         history["train_nll"].append(train_nll)
         history["val_nll"].append(val)
+        history["learning_rate"].append(optimiser.param_groups[0]["lr"])
         history["epoch_seconds"].append(time.perf_counter() - started)
         if on_epoch is not None:
             on_epoch(epoch, train_nll, val)
@@ -288,7 +323,8 @@ def load_model(folder: str | Path) -> TrainedModel:
     meta = json.loads((folder / "model.json").read_text())
     if meta.get("format") != "tdcr-mdn model 1":
         raise TdcrError(f"{folder}/model.json: unknown format {meta.get('format')!r}")
-    settings = TrainSettings(**meta["settings"])
+    # folders written before the schedule was a setting were trained at a constant step size
+    settings = TrainSettings(**{"learning_rate_schedule": "constant", **meta["settings"]})
     network = MixtureDensityNetwork(
         meta["n_tendons"], settings.components, settings.hidden, settings.depth
     )
