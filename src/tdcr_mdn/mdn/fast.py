@@ -5,11 +5,12 @@ arithmetic in a numba-compiled loop takes a few. :class:`FastGMM` copies a train
 weights and returns the mixture in metres, equal to ``TrainedModel.gmm`` up to float32 rounding
 (it computes in float32, as torch does for this network; the outputs are float64 arrays).
 
-Where the time goes, for the paper-scale network (4 -> 3 x 128 -> 80): streaming the 170 kB
-of weights through the core (they fit the L2 cache, not L1) and the SiLU's exponentials.
-The exponential is computed here by range reduction and a polynomial that the compiler
-vectorises (libm's scalar ``expf`` cost a third of the call), and the call takes few arguments,
-because numba's dispatch checks each one.
+Where the time goes, for the paper-scale network (4 -> 3 x 128 -> 80, K = 8): streaming its
+176 kB of weights through the core (they fit the L2 cache, not L1), which is most of the
+4.5 µs. The rest is kept small: the SiLU's exponential by range reduction and a polynomial
+that the compiler vectorises (libm's scalar ``expf`` cost 1.8 µs), contiguous loads (numba's
+wrap-around of negative indices turns indexed loads into gathers), no subnormal products, and
+few arguments, because numba's dispatch checks each one (docs/design.md).
 """
 
 from __future__ import annotations
@@ -30,8 +31,8 @@ _LN2_HIGH = np.float32(0.693359375)  # 9 significant bits: k * _LN2_HIGH is exac
 _LN2_LOW = np.float32(math.log(2.0) - 0.693359375)
 _INV_LN2 = np.float32(1.0 / math.log(2.0))
 _T0, _T1, _T2, _T3, _T4, _T5, _T6, _T7 = (np.float32(1.0 / math.factorial(n)) for n in range(8))
-# no reassociation here (it would undo the split); the matrix products below need it
 _FLUSH_BELOW = np.float32(1e-20)
+# no reassociation here (it would undo the split); the matrix products below need it
 _NO_REASSOCIATION = {"nnan", "ninf", "nsz", "contract", "afn"}
 
 
