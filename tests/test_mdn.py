@@ -207,6 +207,12 @@ def test_save_and_load_give_identical_outputs(tmp_path):
         np.testing.assert_array_equal(model.gmm(d)[key], again.gmm(d)[key])
     test, _ = load_split(tmp_path / "ds", "test")
     assert dataset_nll(model, test) == dataset_nll(again, test)
+    assert again.settings.learning_rate_schedule == "cosine"
+    # a folder from before the schedule was a setting was trained at a constant step size
+    meta = json.loads((tmp_path / "model" / "model.json").read_text())
+    del meta["settings"]["learning_rate_schedule"]
+    (tmp_path / "model" / "model.json").write_text(json.dumps(meta))
+    assert load_model(tmp_path / "model").settings.learning_rate_schedule == "constant"
 
 
 def test_the_cosine_schedule_falls_from_the_learning_rate_to_a_hundredth(tmp_path):
