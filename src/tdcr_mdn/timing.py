@@ -101,11 +101,8 @@ def configuration_path(
 
 def pin_to_one_core() -> int | None:
     """Pin this process to one CPU (the last one allowed) and return it; None if unsupported."""
-    if not hasattr(os, "sched_setaffinity"):
-        return None
-    cpu = max(os.sched_getaffinity(0))
-    os.sched_setaffinity(0, {cpu})
-    return cpu
+    chosen = pin_cpus(1)
+    return chosen[0] if chosen else None
 
 
 def machine_info() -> dict[str, Any]:

@@ -188,12 +188,16 @@ class FastGMM:
             _forward(x, self._params, self._layout, self._work, self._out)
         return self.weights, self.means, self.precision
 
-    def covariances(self) -> np.ndarray:
-        """(K, 3, 3) covariances in m^2 of the last call."""
+    def precision_factors(self) -> np.ndarray:
+        """(K, 3, 3) upper-triangular Ubar of the last call, in metres (Sigma^-1 = Ubar^T Ubar):
+        U's diagonal exponentiated, each column divided by the normalisation's scale."""
         u = self.precision
-        k = len(u)
-        ubar = np.zeros((k, 3, 3))
+        ubar = np.zeros((len(u), 3, 3))
         ubar[:, [0, 1, 2], [0, 1, 2]] = np.exp(u[:, 0:3])
         ubar[:, 0, 1], ubar[:, 0, 2], ubar[:, 1, 2] = u[:, 3], u[:, 4], u[:, 5]
-        inverse = np.linalg.inv(ubar)
-        return (inverse @ inverse.transpose(0, 2, 1)) * np.outer(self.scale, self.scale)
+        return ubar / self.scale[None, None, :]
+
+    def covariances(self) -> np.ndarray:
+        """(K, 3, 3) covariances in m^2 of the last call."""
+        inverse = np.linalg.inv(self.precision_factors())
+        return inverse @ inverse.transpose(0, 2, 1)

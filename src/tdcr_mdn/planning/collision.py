@@ -149,19 +149,6 @@ class GaussianMixture:
         ubar = np.linalg.cholesky(precision).transpose(0, 2, 1)  # L^T, upper triangular
         return cls(np.asarray(weights, dtype=float), np.asarray(means, dtype=float), ubar)
 
-    @classmethod
-    def from_fast(cls, weights, means, precision_u, scale) -> GaussianMixture:
-        """From :class:`tdcr_mdn.mdn.fast.FastGMM`'s output (U in the normalised frame)."""
-        k = len(weights)
-        ubar = np.zeros((k, 3, 3))
-        ubar[:, [0, 1, 2], [0, 1, 2]] = np.exp(precision_u[:, 0:3])
-        ubar[:, 0, 1], ubar[:, 0, 2], ubar[:, 1, 2] = (
-            precision_u[:, 3],
-            precision_u[:, 4],
-            precision_u[:, 5],
-        )
-        return cls(weights.copy(), means.copy(), ubar / np.asarray(scale)[None, None, :])
-
     def covariances(self) -> np.ndarray:
         inverse = np.linalg.inv(self.ubar)
         return inverse @ inverse.transpose(0, 2, 1)

@@ -58,8 +58,8 @@ class StateBound:
         state_bound(self.gmm(limits.mean(axis=1)), environment, radius)
 
     def gmm(self, q: np.ndarray) -> GaussianMixture:
-        weights, means, u = self.fast(np.asarray(q, dtype=float))
-        return GaussianMixture.from_fast(weights, means, u, self.fast.scale)
+        weights, means, _ = self.fast(np.asarray(q, dtype=float))
+        return GaussianMixture(weights.copy(), means.copy(), self.fast.precision_factors())
 
     def __call__(self, q: np.ndarray) -> float:
         began = time.perf_counter()
