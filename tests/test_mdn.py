@@ -353,20 +353,23 @@ def test_train_evaluate_and_gmm_commands(tmp_path):
     assert not (tmp_path / "m0").exists()
 
 
-def test_the_compiled_forward_pass_equals_the_torch_model():
+# (32, 4): every layer a whole number of the kernel's blocks of four rows; (30, 3): none is,
+# so the padding rows and columns are exercised
+@pytest.mark.parametrize("hidden, components", [(32, 4), (30, 3)])
+def test_the_compiled_forward_pass_equals_the_torch_model(hidden, components):
     from tdcr_mdn.mdn.data import Normalisation
     from tdcr_mdn.mdn.fast import FastGMM
     from tdcr_mdn.mdn.train import TrainedModel
 
     torch.manual_seed(0)
-    network = MixtureDensityNetwork(2, 4, hidden=32, depth=3)
+    network = MixtureDensityNetwork(2, components, hidden=hidden, depth=3)
     with torch.no_grad():
         for parameter in network.parameters():
             parameter.add_(0.2 * torch.randn_like(parameter))
     model = TrainedModel(
         network,
         Normalisation(np.array(LIMITS), np.array([0.0, 0.01, 0.1]), np.array([0.03, 0.02, 0.05])),
-        TrainSettings(components=4, hidden=32, depth=3),
+        TrainSettings(components=components, hidden=hidden, depth=3),
         {},
     )
     fast = FastGMM(model)

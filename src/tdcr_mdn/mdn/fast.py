@@ -5,12 +5,13 @@ arithmetic in a numba-compiled loop takes a few. :class:`FastGMM` copies a train
 weights and returns the mixture in metres, equal to ``TrainedModel.gmm`` up to float32 rounding
 (it computes in float32, as torch does for this network; the outputs are float64 arrays).
 
-Where the time goes, for the paper-scale network (4 -> 3 x 128 -> 80, K = 8): streaming its
-176 kB of weights through the core (they fit the L2 cache, not L1), which is most of the
-4.5 µs. The rest is kept small: the SiLU's exponential by range reduction and a polynomial
-that the compiler vectorises (libm's scalar ``expf`` cost 1.8 µs), contiguous loads (numba's
-wrap-around of negative indices turns indexed loads into gathers), no subnormal products, and
-few arguments, because numba's dispatch checks each one (docs/design.md).
+Where the time goes, for the paper-scale network (4 -> 3 x 128 -> 100, K = 10): about half of
+the 4-4.5 µs is the floor that ``benchmarks/mdn_speed.py`` measures, numba's dispatch and one
+read of the 186 kB of weights from L2 (they do not fit L1). The rest is kept small: the
+matrix-vector products four rows at a time, the SiLU's exponential by range reduction and a
+polynomial that the compiler vectorises (libm's scalar ``expf`` cost 1.8 µs), contiguous loads
+(numba's wrap-around of negative indices turns indexed loads into gathers), no subnormal
+products, and few arguments, because numba's dispatch checks each one (docs/design.md).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ _LN2_LOW = np.float32(math.log(2.0) - 0.693359375)
 _INV_LN2 = np.float32(1.0 / math.log(2.0))
 _T0, _T1, _T2, _T3, _T4, _T5, _T6, _T7 = (np.float32(1.0 / math.factorial(n)) for n in range(8))
 _FLUSH_BELOW = np.float32(1e-20)
+ROWS_PER_BLOCK = 4  # rows per block in the forward pass (its four accumulators)
 # no reassociation here (it would undo the split); the matrix products below need it
 _NO_REASSOCIATION = {"nnan", "ninf", "nsz", "contract", "afn"}
 
@@ -80,7 +82,9 @@ def _forward(x, params, layout, work, out):
     centre and scale (points), then per layer (the trunk's, then the three heads as one: means
     3K, precision 6K, logits K) its weight matrix, row-major, and its bias, every block starting
     on a multiple of 16 floats (64 bytes, a cache line) so that the dot products run on aligned
-    vectors. layout holds (inputs, trunk layers, K, then per layer its output width and the
+    vectors. Every layer's rows are padded with zeros to a multiple of ROWS_PER_BLOCK, and the
+    next layer's columns with them (a padded unit is SiLU(0) = 0 and meets zero weights).
+    layout holds (inputs, trunk layers, K, then per layer its padded output width and the
     offsets of its matrix and bias in params). work is float32 scratch (4 x max(width, 10 K));
     out (float64, 10 K) receives the weights (K), the means (3 K, m) and the precision factors
     U (6 K, normalised frame).
@@ -94,14 +98,27 @@ def _forward(x, params, layout, work, out):
     width = n_in
     for layer in range(n_trunk + 1):
         rows, matrix, bias = layout[3 + 3 * layer : 6 + 3 * layer]
-        for r in range(rows):
-            # a slice, so that the loop index is known non-negative: numba's wrap-around of
+        # four rows at a time (rows are padded to a multiple): each load of the input serves
+        # four products, and four reductions overlap
+        for r in range(0, rows, ROWS_PER_BLOCK):
+            # slices, so that the loop index is known non-negative: numba's wrap-around of
             # negative indices would otherwise turn the loads into gathers
-            w = params[matrix + r * width : matrix + (r + 1) * width]
-            acc = np.float32(0.0)
+            start = matrix + r * width
+            w0 = params[start : start + width]
+            w1 = params[start + width : start + 2 * width]
+            w2 = params[start + 2 * width : start + 3 * width]
+            w3 = params[start + 3 * width : start + 4 * width]
+            a0 = a1 = a2 = a3 = np.float32(0.0)
             for c in range(width):
-                acc += w[c] * cur[c]
-            nxt[r] = acc + params[bias + r]
+                v = cur[c]
+                a0 += w0[c] * v
+                a1 += w1[c] * v
+                a2 += w2[c] * v
+                a3 += w3[c] * v
+            nxt[r] = a0 + params[bias + r]
+            nxt[r + 1] = a1 + params[bias + r + 1]
+            nxt[r + 2] = a2 + params[bias + r + 2]
+            nxt[r + 3] = a3 + params[bias + r + 3]
         if layer < n_trunk:
             _silu(nxt[:rows], work[2, :rows], work[3, :rows])
         width = rows
@@ -159,15 +176,22 @@ class FastGMM:
             used += pad + block.size
             return used - block.size
 
+        width = n_in
         for weight, bias in layers:
             weight = weight.detach().double().numpy()
-            layout += [weight.shape[0], place(weight), place(bias.detach().double().numpy())]
+            rows = -(-weight.shape[0] // ROWS_PER_BLOCK) * ROWS_PER_BLOCK
+            padded = np.zeros((rows, width))
+            padded[: weight.shape[0], : weight.shape[1]] = weight
+            biases = np.zeros(rows)
+            biases[: weight.shape[0]] = bias.detach().double().numpy()
+            layout += [rows, place(padded), place(biases)]
+            width = rows
         self._params = _aligned_float32(np.concatenate(parts))
         self.n_tendons = n_in
         self.components = k = net.components
         self.scale = norm.scale.copy()
         self._layout = np.array(layout, dtype=np.int64)
-        widths = [m.weight.shape[0] for m in linear]
+        widths = layout[3::3]
         size = max([n_in, *widths, 10 * k]) + 15
         size -= size % 16  # every row on a cache line too
         self._work = _aligned_float32(np.zeros(4 * size)).reshape(4, size)
