@@ -121,3 +121,36 @@ def test_yaml_1_2_floats_and_optional_densities(tmp_path):
     spec = load_robot_spec(path)
     assert spec.backbone.youngs_modulus == 9.1e7
     assert spec.backbone.density == 1210.0  # default, used only for gravity
+
+
+def test_command_line_values_nested_in_yaml_get_the_types_a_config_file_gives():
+    from tdcr_mdn.schema import typed_command_line_values
+
+    config = {
+        "seed": 0,
+        "train": {"hidden": 128, "epochs": 150, "learning_rate_schedule": "cosine"},
+        "raw": {"source": "simulate"},
+    }
+    # what Snakemake's parser makes of --config seed=3 'train={...}' 'tags=[a, 2]'
+    given = {
+        "seed": 3,
+        "train": {"hidden": ["64", "128"], "learning_rate": ["3e-3", "0.001"], "epochs": "20"},
+        "tags": ["a", "2", "true", "null"],
+    }
+    config["seed"] = 3
+    config["train"].update(given["train"])
+    config["tags"] = given["tags"]
+    typed_command_line_values(config, given)
+    assert config["seed"] == 3
+    assert config["train"] == {
+        "hidden": [64, 128],
+        "learning_rate": [0.003, 0.001],
+        "epochs": 20,
+        "learning_rate_schedule": "cosine",  # from the file, untouched
+    }
+    assert config["tags"] == ["a", 2, True, None]
+    assert config["raw"] == {"source": "simulate"}
+    # a top-level string is Snakemake's to type: left as it is
+    config = {"raw": "1e-3"}
+    typed_command_line_values(config, {"raw": "1e-3"})
+    assert config == {"raw": "1e-3"}

@@ -48,6 +48,17 @@ def test_list_valued_settings_sweep_every_combination(tmp_path):
     assert "results/models/hidden-64_learning_rate-0.003/K7/model.pt" in result.stdout
 
 
+def test_a_sweep_given_on_the_command_line_is_typed_like_a_config_file(tmp_path):
+    # Snakemake hands '--config train={...}' over with every nested value a string
+    result = snakemake(
+        tmp_path, "models", "-n", "--config", "train={hidden: [64, 128], learning_rate: [3e-3]}"
+    )
+    assert result.returncode == 0, result.stderr
+    # 3e-3 read as the number 0.003 (YAML 1.2), as in a config file
+    assert "results/models/hidden-64_learning_rate-0.003/K10/model.pt" in result.stdout
+    assert "results/models/hidden-128_learning_rate-0.003/K1/model.pt" in result.stdout
+
+
 def test_lint_is_clean():
     result = subprocess.run(
         [*SNAKEMAKE, "--lint"], capture_output=True, text=True, timeout=120, cwd=REPO

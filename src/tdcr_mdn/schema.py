@@ -55,6 +55,40 @@ def load_yaml(path: str | Path, what: str = "file") -> Any:
         raise TdcrError(f"{path}: not valid YAML{where}: {problem}") from None
 
 
+def typed_command_line_values(config: dict, given: Mapping[str, Any]) -> None:
+    """Give ``--config`` values nested in YAML mappings or lists their YAML types, in place.
+
+    Snakemake types a ``--config key=value`` value's top level (int, float, bool) but reads a
+    mapping or list with YAML's base loader, so ``--config 'train={hidden: [64, 128]}'`` gives
+    ``['64', '128']``. Each string that Snakemake left inside such a value (``given``, the
+    parsed ``--config`` entries) is read again as YAML 1.2, as a config file would be, in
+    ``config`` at the same place: '64' -> 64, '3e-3' -> 0.003, 'true' -> True, 'null' -> None,
+    'cosine' stays 'cosine'.
+    """
+
+    def typed(value: Any) -> Any:
+        if isinstance(value, Mapping):
+            return {key: typed(item) for key, item in value.items()}
+        if isinstance(value, list):
+            return [typed(item) for item in value]
+        if isinstance(value, str):
+            try:
+                parsed = yaml.load(value, Loader=_Loader)
+            except yaml.YAMLError:
+                return value
+            return parsed if parsed is None or isinstance(parsed, (bool, int, float)) else value
+        return value
+
+    def overlay(target: dict, overrides: Mapping[str, Any], nested: bool) -> None:
+        for key, value in overrides.items():
+            if isinstance(value, Mapping) and isinstance(target.get(key), dict):
+                overlay(target[key], value, True)  # merged into the file's mapping
+            elif nested or isinstance(value, (Mapping, list)):
+                target[key] = typed(value)
+
+    overlay(config, given, False)
+
+
 def field_path(parts: Any) -> str:
     """Format a jsonschema path deque as ``a.b[2].c``."""
     text = ""

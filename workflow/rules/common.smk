@@ -9,7 +9,7 @@ from tdcr_mdn.capture.simulate import settings_from_config
 from tdcr_mdn.mdn.sweep import components_list, expand_sweep
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.robot import CosseratRod, load_robot_spec
-from tdcr_mdn.schema import load_schema, validate
+from tdcr_mdn.schema import load_schema, typed_command_line_values, validate
 
 min_version("9.0")
 
@@ -28,6 +28,8 @@ def repo_path(path):
 def _validated_config():
     sources = ", ".join(str(f) for f in workflow.configfiles) or "config"
     schema = load_schema(Path(workflow.current_basedir) / "../schemas/config.schema.yaml")
+    # --config 'train={hidden: [64, 128]}' arrives as ['64', '128']: type it as a file would be
+    typed_command_line_values(config, workflow.config_settings.config)
     try:
         checked = validate(config, schema, f"config ({sources})")
         # fail now, not in the first job: the robot spec, and the simulated rig
