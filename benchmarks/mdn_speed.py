@@ -8,11 +8,10 @@ one configuration, and torch batched over all of them. Without --model it times 
 network of the paper-scale architecture (the cost does not depend on the weights). The paper
 reports 0.33 ms per configuration; the target here is <= 0.02 ms.
 
-It also measures what no implementation of this network can go below on this machine
-("floor"): a compiled call with the same arguments that does nothing (numba's dispatch), and
-one pass that only reads every weight (a sum over them, timed inside a compiled loop so that no
-dispatch is counted). The network's weights do not fit a core's L1 cache, so each call reads
-them from L2 at least once.
+It also measures the floor under the compiled pass ("floor"): a compiled call with the same
+arguments that does nothing (numba's dispatch), and one that also reads every weight once
+(FastGMM.floor_call, which the timing stage times too). The network's weights do not fit a
+core's L1 cache, so each call reads them from L2 at least once.
 """
 
 from __future__ import annotations
@@ -28,7 +27,6 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from numba import njit  # noqa: E402
 
 from tdcr_mdn.mdn.data import Normalisation  # noqa: E402
 from tdcr_mdn.mdn.fast import FastGMM  # noqa: E402
@@ -42,45 +40,19 @@ from tdcr_mdn.timing import (  # noqa: E402
 )
 
 
-@njit(
-    "void(float64[::1], float32[::1], int64[::1], float32[:, ::1], float64[::1])",
-    cache=True,
-)
-def _dispatch_only(x, params, layout, work, out):
-    """The compiled forward pass's signature, and no work."""
-    out[0] = x[0]
-
-
-@njit(cache=True, fastmath=True, boundscheck=False)
-def _read_weights(params, repeats):
-    """Sum every weight ``repeats`` times (vectorised; the result keeps the loads alive)."""
-    total = np.float32(0.0)
-    for _ in range(repeats):
-        for i in range(params.size):
-            total += params[i]
-    return total
-
-
 def floor_times(fast: FastGMM, inputs: np.ndarray, warmup: int) -> dict:
-    """The dispatch-only call and one read of the weights, in microseconds (medians)."""
-    # the compiled kernel's own arguments, so that dispatch checks the same arrays
-    args = (fast._params, fast._layout, fast._work, fast._out)
-    dispatch, _ = time_calls(lambda x: _dispatch_only(x, *args), inputs, warmup)
-    repeats = 1000
-    _read_weights(fast._params, 1)
-    passes = []
-    for _ in range(31):
-        start = time.perf_counter()
-        _read_weights(fast._params, repeats)
-        passes.append((time.perf_counter() - start) / repeats)
-    read_us = float(np.median(passes)) * 1e6
-    dispatch_us = dispatch.median_ms * 1e3
+    """The floor under the compiled pass, in microseconds (medians): a call with its arguments
+    that does nothing (numba's dispatch), and one that also reads every weight once."""
+    dispatch, _ = time_calls(fast.dispatch_call, inputs, warmup)
+    floor, _ = time_calls(fast.floor_call, inputs, warmup)
+    dispatch_us, floor_us = dispatch.median_ms * 1e3, floor.median_ms * 1e3
+    read_us = max(floor_us - dispatch_us, 1e-9)
     return {
-        "weights_bytes": int(fast._params.nbytes),
+        "weights_bytes": fast.weight_bytes,
         "dispatch_us": dispatch_us,
         "read_weights_us": read_us,
-        "read_weights_gb_per_s": fast._params.nbytes / read_us * 1e-3,
-        "floor_us": dispatch_us + read_us,
+        "read_weights_gb_per_s": fast.weight_bytes / read_us * 1e-3,
+        "floor_us": floor_us,
     }
 
 

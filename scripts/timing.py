@@ -40,6 +40,7 @@ with job_log(snakemake) as log:
         "timing.mdn_batched_us_per_configuration": report["mdn"]["batched"][
             "batch_all_us_per_configuration"
         ],
+        "timing.mdn_floor_median_ms": report["mdn"]["floor"]["median_ms"],
         "timing.stage_seconds": report["stage_seconds"],
     }
     metrics |= {

@@ -381,6 +381,12 @@ def test_the_compiled_forward_pass_equals_the_torch_model(hidden, components):
         np.testing.assert_allclose(
             fast.covariances(), reference["covariances"][0], rtol=1e-4, atol=1e-12
         )
+    # the timing stage's floor calls read the weights and leave the last results alone
+    kept = [part.copy() for part in fast(d)]
+    fast.floor_call(d)
+    fast.dispatch_call(d)
+    for part, before in zip((fast.weights, fast.means, fast.precision), kept, strict=True):
+        np.testing.assert_array_equal(part, before)
     with pytest.raises(TdcrError, match="takes 2 displacements, got 3"):
         fast(np.zeros(3))
     # other input types are converted, not compiled for: a list, float32, a strided view

@@ -85,6 +85,7 @@ def test_the_stage_report_covers_every_model_and_the_cosserat_solves(tmp_path):
     for stats in [
         report["mdn"]["single"],
         report["mdn"]["single_torch"],
+        report["mdn"]["floor"],
         *report["cosserat"].values(),
     ]:
         assert stats["count"] == 40 and 0 < stats["median_ms"] <= stats["max_ms"]
@@ -93,13 +94,20 @@ def test_the_stage_report_covers_every_model_and_the_cosserat_solves(tmp_path):
     assert report["ratios"]["cosserat_tension_over_mdn_single"] == pytest.approx(
         report["cosserat"]["tension"]["median_ms"] / single
     )
+    floor = report["mdn"]["floor"]
+    assert report["ratios"]["cosserat_displacement_warm_over_mdn_floor"] == pytest.approx(
+        report["cosserat"]["displacement_warm"]["median_ms"] / floor["median_ms"]
+    )
+    # the chosen network (4 -> 2 x 16 -> 30) in float32, rows padded to blocks of four
+    assert floor["weight_bytes"] >= 4 * (4 * 16 + 16 + 16 * 16 + 16 + 16 * 30 + 30)
     assert set(report["meets_targets"]) == set(report["targets"])
     assert report["machine"]["torch"] == torch.__version__ and report["threads"]["single_call"] == 1
     assert any("interleaved" in m for m in messages)
     json.dumps(report)  # serialisable as it is
     rows = timing_table(report)
-    assert len(rows) == 2 + 2 + 3 + 2 and all(r["median_ms"] > 0 for r in rows)
+    assert len(rows) == 3 + 2 + 3 + 2 and all(r["median_ms"] > 0 for r in rows)
     assert "Cosserat tension / MDN" in format_timing(report)
+    assert "at the floor of a compiled call" in format_timing(report)
     plot_timing(report, str(tmp_path / "timing.png"))
     assert (tmp_path / "timing.png").stat().st_size > 20_000
     with pytest.raises(ValueError, match="not among"):

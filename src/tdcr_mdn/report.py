@@ -174,7 +174,8 @@ def claims(values: dict[str, Any]) -> list[tuple[str, str, str, str]]:
             "MDN forward pass, one configuration",
             f"{PAPER['mdn_ms'][0]} ms (mean)",
             f"{mdn['mean_ms']:.4f} ms mean, {mdn['median_ms']:.4f} ms median (compiled; torch: "
-            f"{t['mdn']['single_torch']['median_ms']:.3f} ms)",
+            f"{t['mdn']['single_torch']['median_ms']:.3f} ms; the floor of a compiled call, "
+            f"its dispatch and one read of the weights: {t['mdn']['floor']['median_ms']:.4f} ms)",
             PAPER["mdn_ms"][1],
         ),
         (

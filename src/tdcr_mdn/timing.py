@@ -312,7 +312,8 @@ def time_kinematics(
     ``models`` maps a label (e.g. "hidden-128/K5") to a model folder; ``chosen`` is the label of
     the model later stages use. On the same uniformly drawn configurations: every model one
     configuration per call (the compiled forward pass that planning and IK call; torch too
-    for the chosen one), the Cosserat rod from displacements solved cold, and from the tensions
+    for the chosen one, and the floor under its compiled pass, ``FastGMM.floor_call``), the
+    Cosserat rod from displacements solved cold, and from the tensions
     those solves found (the paper's baseline kind, so the very same shapes); warm displacement
     solves along a path of nearby configurations; then every model batched (``batch`` and all
     at once, torch on ``threads`` threads). Single calls run pinned to one CPU.
@@ -359,6 +360,8 @@ def time_kinematics(
 
     methods = {f"mdn {label}": (fast[label], configurations) for label in models}
     methods |= {
+        # what no compiled pass of the chosen network can beat: its call and a read of its weights
+        "mdn floor": (fast[chosen].floor_call, configurations),
         "mdn torch": (torch_single, scaled),
         "cosserat tension": (rod.solve_tensions, tensions),
         "cosserat displacement cold": (rod.solve_displacements, configurations),
@@ -415,6 +418,12 @@ def time_kinematics(
         f"cosserat_{kind}_over_mdn_single_mean": stats.mean_ms / mdn_single.mean_ms
         for kind, stats in cosserat.items()
     }
+    # the most any compiled forward pass of this network could reach on this machine
+    mdn_floor = per_call["mdn floor"]
+    ratios |= {
+        f"cosserat_{kind}_over_mdn_floor": stats.median_ms / mdn_floor.median_ms
+        for kind, stats in cosserat.items()
+    }
     chosen_batched = batched[chosen]["batch_all_us_per_configuration"]
     stage_seconds = time.perf_counter() - stage_start
     return {
@@ -430,6 +439,7 @@ def time_kinematics(
             "single": mdn_single.to_dict(),
             "single_torch": per_call["mdn torch"].to_dict(),
             "batched": batched[chosen],
+            "floor": mdn_floor.to_dict() | {"weight_bytes": fast[chosen].weight_bytes},
         },
         "cosserat": {kind: stats.to_dict() for kind, stats in cosserat.items()},
         "sweep": [
@@ -472,6 +482,12 @@ def timing_table(report: dict[str, Any]) -> list[dict[str, Any]]:
         {"method": f"MDN {report['chosen']} (torch, 1 call)", "kind": "mdn_torch_single"}
         | report["mdn"]["single_torch"],
     ]
+    if "floor" in report["mdn"]:  # reports written before the floor was measured lack it
+        floor = {k: v for k, v in report["mdn"]["floor"].items() if k.endswith("_ms")}
+        rows.append(
+            {"method": f"MDN {report['chosen']} floor (call + read weights)", "kind": "mdn_floor"}
+            | floor
+        )
     for key, value in report["mdn"]["batched"].items():
         rows.append(
             {
@@ -507,6 +523,14 @@ def format_timing(report: dict[str, Any]) -> str:
             report["paper"]["ratio"],
         )
     )
+    if "cosserat_displacement_warm_over_mdn_floor" in r:
+        lines.append(
+            "at the floor of a compiled call (no arithmetic): displacement warm / MDN {:.1f}, "
+            "tension / MDN {:.1f}".format(
+                r["cosserat_displacement_warm_over_mdn_floor"],
+                r["cosserat_tension_over_mdn_floor"],
+            )
+        )
     verdicts = ", ".join(
         f"{key} {'ok' if ok else 'MISSED'}" for key, ok in report["meets_targets"].items()
     )

@@ -34,6 +34,8 @@ _INV_LN2 = np.float32(1.0 / math.log(2.0))
 _T0, _T1, _T2, _T3, _T4, _T5, _T6, _T7 = (np.float32(1.0 / math.factorial(n)) for n in range(8))
 _FLUSH_BELOW = np.float32(1e-20)
 ROWS_PER_BLOCK = 4  # rows per block in the forward pass (its four accumulators)
+# (x, params, layout, work, out) of the forward pass, and of the two timing kernels beside it
+_KERNEL_SIGNATURE = "void(float64[::1], float32[::1], int64[::1], float32[:, ::1], float64[::1])"
 # no reassociation here (it would undo the split); the matrix products below need it
 _NO_REASSOCIATION = {"nnan", "ninf", "nsz", "contract", "afn"}
 
@@ -68,13 +70,7 @@ def _silu(z, scale_bits, poly):
         z[i] = v if abs(v) >= _FLUSH_BELOW else np.float32(0.0)
 
 
-@njit(
-    "void(float64[::1], float32[::1], int64[::1], float32[:, ::1], float64[::1])",
-    cache=True,
-    fastmath=True,
-    error_model="numpy",
-    boundscheck=False,
-)
+@njit(_KERNEL_SIGNATURE, cache=True, fastmath=True, error_model="numpy", boundscheck=False)
 def _forward(x, params, layout, work, out):
     """One configuration: scaled input -> trunk (SiLU) -> heads -> mixture in metres.
 
@@ -149,7 +145,25 @@ def _aligned_float32(values: np.ndarray) -> np.ndarray:
     return aligned
 
 
-_forward.disable_compile()  # one signature: other inputs are converted, not compiled for
+@njit(_KERNEL_SIGNATURE, cache=True, fastmath=True, boundscheck=False)
+def _read_weights(x, params, layout, work, out):
+    """The least a call of the forward pass costs: its arguments, one vectorised read of every
+    weight (a sum, stored so that it is not optimised away), no arithmetic on them."""
+    total = np.float32(x[0])
+    for i in range(params.size):
+        total += params[i]
+    work[0, 0] = total
+
+
+@njit(_KERNEL_SIGNATURE, cache=True)
+def _dispatch_only(x, params, layout, work, out):
+    """A call with the forward pass's arguments that does nothing: numba's dispatch alone."""
+    work[0, 0] = x[0]
+
+
+# one signature each: other inputs are converted, not compiled for
+for _kernel in (_forward, _read_weights, _dispatch_only):
+    _kernel.disable_compile()
 
 
 class FastGMM:
@@ -211,6 +225,21 @@ class FastGMM:
                 ) from None
             _forward(x, self._params, self._layout, self._work, self._out)
         return self.weights, self.means, self.precision
+
+    def floor_call(self, displacements: np.ndarray) -> None:
+        """For timing: the floor under :meth:`__call__`, a compiled call with the same
+        arguments that reads every weight once and computes nothing (the results of the last
+        call are kept). ``displacements``: a contiguous float64 vector."""
+        _read_weights(displacements, self._params, self._layout, self._work, self._out)
+
+    def dispatch_call(self, displacements: np.ndarray) -> None:
+        """For timing: a compiled call with the same arguments that does nothing."""
+        _dispatch_only(displacements, self._params, self._layout, self._work, self._out)
+
+    @property
+    def weight_bytes(self) -> int:
+        """Bytes of the weights (and padding) that every call reads."""
+        return int(self._params.nbytes)
 
     def precision_factors(self) -> np.ndarray:
         """(K, 3, 3) upper-triangular Ubar of the last call, in metres (Sigma^-1 = Ubar^T Ubar):
