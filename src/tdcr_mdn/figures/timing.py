@@ -18,7 +18,15 @@ def plot_timing(report: dict[str, Any], path: str) -> None:
     fig, (left, right) = plt.subplots(
         1, 2, figsize=(12, 4.8), gridspec_kw={"width_ratios": [1.5, 1]}
     )
-    colours = ["tab:blue" if r["method"].startswith("MDN") else "tab:orange" for r in rows]
+    # the floor under the compiled pass is a reference, not a method: grey
+    colours = [
+        "tab:gray"
+        if r["kind"] == "mdn_floor"
+        else "tab:blue"
+        if r["method"].startswith("MDN")
+        else "tab:orange"
+        for r in rows
+    ]
     y = np.arange(len(rows))
     values = [r["median_ms"] for r in rows]
     left.barh(y, values, color=colours)
