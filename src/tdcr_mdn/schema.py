@@ -61,9 +61,9 @@ def typed_command_line_values(config: dict, given: Mapping[str, Any]) -> None:
     Snakemake types a ``--config key=value`` value's top level (int, float, bool) but reads a
     mapping or list with YAML's base loader, so ``--config 'train={hidden: [64, 128]}'`` gives
     ``['64', '128']``. Each string that Snakemake left inside such a value (``given``, the
-    parsed ``--config`` entries) is read again as YAML 1.2, as a config file would be, in
-    ``config`` at the same place: '64' -> 64, '3e-3' -> 0.003, 'true' -> True, 'null' -> None,
-    'cosine' stays 'cosine'.
+    parsed ``--config`` entries) is read again as a YAML scalar by the project's loader (that
+    of :func:`load_yaml`, YAML 1.2 floats), in ``config`` at the same place: '64' -> 64,
+    '3e-3' -> 0.003, 'true' -> True, 'null' -> None; 'cosine' stays 'cosine'.
     """
 
     def typed(value: Any) -> Any:
