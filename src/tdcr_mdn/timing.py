@@ -360,7 +360,7 @@ def time_kinematics(
 
     methods = {f"mdn {label}": (fast[label], configurations) for label in models}
     methods |= {
-        # what no compiled pass of the chosen network can beat: its call and a read of its weights
+        # what no numba-compiled pass of the chosen network beats: its call, one read of the weights
         "mdn floor": (fast[chosen].floor_call, configurations),
         "mdn torch": (torch_single, scaled),
         "cosserat tension": (rod.solve_tensions, tensions),
@@ -418,7 +418,7 @@ def time_kinematics(
         f"cosserat_{kind}_over_mdn_single_mean": stats.mean_ms / mdn_single.mean_ms
         for kind, stats in cosserat.items()
     }
-    # the most any compiled forward pass of this network could reach on this machine
+    # the most a numba-compiled forward pass of this network could reach on this machine
     mdn_floor = per_call["mdn floor"]
     ratios |= {
         f"cosserat_{kind}_over_mdn_floor": stats.median_ms / mdn_floor.median_ms
