@@ -360,6 +360,7 @@ def test_the_compiled_forward_pass_equals_the_torch_model(hidden, components):
     from tdcr_mdn.mdn.data import Normalisation
     from tdcr_mdn.mdn.fast import FastGMM
     from tdcr_mdn.mdn.train import TrainedModel
+    from tdcr_mdn.planning.collision import GaussianMixture
 
     torch.manual_seed(0)
     network = MixtureDensityNetwork(2, components, hidden=hidden, depth=3)
@@ -378,8 +379,10 @@ def test_the_compiled_forward_pass_equals_the_torch_model(hidden, components):
         reference = model.gmm(d)
         np.testing.assert_allclose(weights, reference["weights"][0], rtol=1e-5, atol=1e-7)
         np.testing.assert_allclose(means, reference["means"][0], rtol=1e-5, atol=1e-7)
+        # through GaussianMixture, as planning takes the compiled pass's mixture
+        mixture = GaussianMixture(weights, means, fast.precision_factors())
         np.testing.assert_allclose(
-            fast.covariances(), reference["covariances"][0], rtol=1e-4, atol=1e-12
+            mixture.covariances(), reference["covariances"][0], rtol=1e-4, atol=1e-12
         )
     # the timing stage's floor calls read the weights and leave the last results alone
     kept = [part.copy() for part in fast(d)]

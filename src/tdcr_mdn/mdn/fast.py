@@ -169,7 +169,7 @@ for _kernel in (_forward, _read_weights, _dispatch_only):
 class FastGMM:
     """The mixture of a trained model at one configuration, in metres: (weights (K,), means
     (K, 3), U (K, 6) in the normalised frame), views that the next call overwrites.
-    ``covariances`` converts U when needed."""
+    ``precision_factors`` converts U to metres (planning's GaussianMixture takes them)."""
 
     def __init__(self, model: TrainedModel):
         net = model.network
@@ -249,8 +249,3 @@ class FastGMM:
         ubar[:, [0, 1, 2], [0, 1, 2]] = np.exp(u[:, 0:3])
         ubar[:, 0, 1], ubar[:, 0, 2], ubar[:, 1, 2] = u[:, 3], u[:, 4], u[:, 5]
         return ubar / self.scale[None, None, :]
-
-    def covariances(self) -> np.ndarray:
-        """(K, 3, 3) covariances in m^2 of the last call."""
-        inverse = np.linalg.inv(self.precision_factors())
-        return inverse @ inverse.transpose(0, 2, 1)
