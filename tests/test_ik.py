@@ -29,7 +29,7 @@ from tdcr_mdn.ik import (
 )
 from tdcr_mdn.io import write_ply
 from tdcr_mdn.mdn.data import ConfigurationPoints, Normalisation
-from tdcr_mdn.mdn.model import MixtureDensityNetwork
+from tdcr_mdn.mdn.model import MixtureDensityNetwork, mixture_log_density
 from tdcr_mdn.mdn.train import TrainedModel, TrainSettings, save_model
 
 LIMITS = np.array([[-0.01, 0.04], [-0.02, 0.02]])
@@ -117,6 +117,13 @@ def test_limits_are_respected_and_far_clouds_get_the_best_feasible_answer():
     )
 
 
+def reference_mean_nll(solver: LikelihoodIK, z: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """The mean NLL (B,) through the model's own torch density, for autograd to go through."""
+    log_w, means, u = solver.network(z)
+    log_p = mixture_log_density(points.expand(len(z), -1, -1), log_w, means, u)
+    return -log_p.mean(-1) + solver.model.normalisation.log_jacobian
+
+
 def test_the_objective_gradient_is_autograd_through_the_whole_model():
     torch.manual_seed(0)
     network = MixtureDensityNetwork(2, 3, hidden=16, depth=2)
@@ -134,7 +141,7 @@ def test_the_objective_gradient_is_autograd_through_the_whole_model():
     for z in np.random.default_rng(1).uniform(-1, 1, (4, 2)):
         value, gradient = solver.objective(z, points)
         zt = torch.tensor(z[None], requires_grad=True)
-        reference = solver._mean_nll(zt, torch.as_tensor(points))[0]
+        reference = reference_mean_nll(solver, zt, torch.as_tensor(points))[0]
         (expected,) = torch.autograd.grad(reference, zt)
         assert value == pytest.approx(reference.item(), rel=1e-12)
         np.testing.assert_allclose(gradient, expected[0].numpy(), rtol=1e-9, atol=1e-12)
@@ -144,6 +151,10 @@ def test_the_objective_gradient_is_autograd_through_the_whole_model():
             for h in step
         ]
         np.testing.assert_allclose(gradient, numeric, rtol=1e-4, atol=1e-6)
+    # the batched density (the coarse sweep's, the reported NLL's) is the same function
+    batch = np.random.default_rng(2).uniform(-1, 1, (5, 2))
+    expected = reference_mean_nll(solver, torch.as_tensor(batch), torch.as_tensor(points))
+    np.testing.assert_allclose(solver.mean_nll(batch, points), expected.numpy(), rtol=1e-12)
 
 
 def test_bad_clouds_give_clear_errors(tmp_path):

@@ -6,7 +6,9 @@ displacements d within the limits that minimise the mean NLL of X under the lear
     d* = argmin_d  -(1/N) sum_i log p(x_i | d)     s.t.  d_min <= d <= d_max.
 
 SLSQP (scipy) works in the network's scaled inputs z in [-1, 1]^M (d is affine in z), with the
-exact gradient from torch's autograd through a float64 copy of the network. Several starts
+exact gradient from torch's autograd through a float64 copy of the network; the mixture's
+density over the points and its part of the chain rule are compiled loops (numba), which
+fuse the points x components work that numpy spent most of a solve on. Several starts
 keep a local minimum from deciding the answer: the best configurations of a coarse batched
 sweep over the limits, any guesses the caller has (e.g. the nearest training configuration),
 and random ones. The evaluation (:func:`evaluate_ik`) runs it over a test set and measures what
@@ -27,12 +29,13 @@ from typing import Any
 
 import numpy as np
 import torch
+from numba import njit
 from scipy.optimize import least_squares, minimize
 from scipy.spatial import cKDTree
 
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.mdn.data import ConfigurationPoints
-from tdcr_mdn.mdn.model import LOG_2PI, mixture_log_density
+from tdcr_mdn.mdn.model import LOG_2PI
 from tdcr_mdn.mdn.train import TrainedModel
 
 
@@ -126,6 +129,104 @@ def read_cloud(path: str | Path) -> np.ndarray:
     return check_cloud(points, str(path))
 
 
+@njit(cache=True)
+def _log_normalisers(log_w, u):
+    """log w_k + log det Ubar_k - (3/2) log(2 pi) per component (K,): the constant part of
+    log w_k N(x | mu_k, Sigma_k) (:mod:`tdcr_mdn.mdn.model`)."""
+    return log_w + u[:, 0] + u[:, 1] + u[:, 2] - 1.5 * LOG_2PI
+
+
+@njit(cache=True)
+def _log_joint(x, y, z, log_norm, mean, u, diag, r, d):
+    """log w_k N(x | mu_k, Sigma_k) of one point (x, y, z) and one component (its constant
+    log_norm, mean (3,), U (6,), diag = exp(U_jj) (3,)), as
+    :func:`tdcr_mdn.mdn.model.component_log_density` computes it; Ubar (x - mu) goes into r
+    (3,) and x - mu into d (3,)."""
+    d[0], d[1], d[2] = x - mean[0], y - mean[1], z - mean[2]
+    r[0] = diag[0] * d[0] + u[3] * d[1] + u[4] * d[2]
+    r[1] = diag[1] * d[1] + u[5] * d[2]
+    r[2] = diag[2] * d[2]
+    return log_norm - 0.5 * (r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+
+
+@njit(cache=True)
+def _mixture_mean_nll(points, log_w, means, u, out):
+    """out[b] <- -(1/P) sum_p log p(x_p | mixture b), nats per point in the frame of the
+    parameters: points (P, 3), log weights (B, K), means (B, K, 3), U (B, K, 6), float64."""
+    n_components = log_w.shape[1]
+    joint, r, d = np.empty(n_components), np.empty(3), np.empty(3)
+    for b in range(log_w.shape[0]):
+        diag = np.exp(u[b, :, 0:3])
+        log_norm = _log_normalisers(log_w[b], u[b])
+        total = 0.0
+        for p in range(points.shape[0]):
+            x, y, z = points[p, 0], points[p, 1], points[p, 2]
+            peak = -np.inf
+            for k in range(n_components):
+                joint[k] = _log_joint(x, y, z, log_norm[k], means[b, k], u[b, k], diag[k], r, d)
+                peak = max(peak, joint[k])
+            summed = 0.0
+            for k in range(n_components):
+                summed += np.exp(joint[k] - peak)
+            total += np.log(summed) + peak
+        out[b] = -total / points.shape[0]
+
+
+@njit(cache=True)
+def _mixture_mean_nll_gradient(points, log_w, means, u, g_log_w, g_means, g_u):
+    """The mean NLL of points (P, 3) under one mixture (log weights (K,), means (K, 3), U
+    (K, 6); float64), returned, and its gradient with respect to each parameter, written into
+    g_log_w, g_means and g_u. With responsibilities gamma_pk and w_pk = -gamma_pk / P:
+    dL/dlog w_k = sum_p w_pk; dL/dmu_k = Ubar_k^T sum_p w_pk r_pk; dL/dUbar_k = -sum_p w_pk
+    r_pk d_pk^T (upper triangle), which reaches U_jj through exp, beside the log-determinant's
+    sum_p w_pk."""
+    n_points, n_components = points.shape[0], log_w.shape[0]
+    diag = np.exp(u[:, 0:3])
+    log_norm = _log_normalisers(log_w, u)
+    joint = np.empty(n_components)
+    r, d = np.empty((n_components, 3)), np.empty((n_components, 3))
+    wr = np.zeros((n_components, 3))  # sum_p w_pk r_pk
+    wrd = np.zeros(
+        (n_components, 6)
+    )  # sum_p w_pk r_pk,i d_pk,j: (0,0) (1,1) (2,2) (0,1) (0,2) (1,2)
+    g_log_w[:] = 0.0
+    total = 0.0
+    for p in range(n_points):
+        x, y, z = points[p, 0], points[p, 1], points[p, 2]
+        peak = -np.inf
+        for k in range(n_components):
+            joint[k] = _log_joint(x, y, z, log_norm[k], means[k], u[k], diag[k], r[k], d[k])
+            peak = max(peak, joint[k])
+        summed = 0.0
+        for k in range(n_components):
+            joint[k] = np.exp(joint[k] - peak)
+            summed += joint[k]
+        total += np.log(summed) + peak
+        scale = -1.0 / (summed * n_points)
+        for k in range(n_components):
+            w = joint[k] * scale
+            w0, w1, w2 = w * r[k, 0], w * r[k, 1], w * r[k, 2]
+            g_log_w[k] += w
+            wr[k, 0] += w0
+            wr[k, 1] += w1
+            wr[k, 2] += w2
+            wrd[k, 0] += w0 * d[k, 0]
+            wrd[k, 1] += w1 * d[k, 1]
+            wrd[k, 2] += w2 * d[k, 2]
+            wrd[k, 3] += w0 * d[k, 1]
+            wrd[k, 4] += w0 * d[k, 2]
+            wrd[k, 5] += w1 * d[k, 2]
+    for k in range(n_components):
+        g_means[k, 0] = diag[k, 0] * wr[k, 0]
+        g_means[k, 1] = u[k, 3] * wr[k, 0] + diag[k, 1] * wr[k, 1]
+        g_means[k, 2] = u[k, 4] * wr[k, 0] + u[k, 5] * wr[k, 1] + diag[k, 2] * wr[k, 2]
+        for j in range(3):
+            g_u[k, j] = g_log_w[k] - diag[k, j] * wrd[k, j]
+        for j in range(3, 6):
+            g_u[k, j] = -wrd[k, j]
+    return -total / n_points
+
+
 class LikelihoodIK:
     """Eq. 11 for one trained model: :meth:`solve` a desired cloud, :meth:`nll` of a cloud."""
 
@@ -151,61 +252,42 @@ class LikelihoodIK:
     def scaled(self, displacements: np.ndarray) -> np.ndarray:
         return 2.0 * (np.asarray(displacements, dtype=float) - self._lo) / self._span - 1.0
 
-    def _normalised(self, points: np.ndarray) -> torch.Tensor:
-        return torch.as_tensor(self.model.normalisation.points(points), dtype=torch.float64)
+    def _normalised(self, points: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(self.model.normalisation.points(points), dtype=np.float64)
 
-    def _mean_nll(self, z: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-        """(B,) mean NLL in nats per point (m) at scaled inputs z (B, M); points (P, 3)."""
-        log_w, means, u = self.network(z)
-        log_p = mixture_log_density(points.expand(len(z), -1, -1), log_w, means, u)
-        return -log_p.mean(-1) + self._log_jacobian
-
-    def nll(self, displacements: np.ndarray, points: np.ndarray, chunk: int = 20_000) -> float:
-        """Mean NLL (nats per point, m) of all ``points`` under GMM(displacements)."""
-        z = torch.as_tensor(self.scaled(displacements)[None], dtype=torch.float64)
-        total = 0.0
+    def _mixtures(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The network's (float64) mixtures at scaled inputs z (B, M): log weights (B, K),
+        means (B, K, 3), U (B, K, 6), in the normalised frame."""
         with torch.no_grad():
-            for i in range(0, len(points), chunk):
-                part = self._normalised(points[i : i + chunk])
-                total += float(self._mean_nll(z, part)[0]) * len(part)
-        return total / len(points)
+            outputs = self.network(torch.as_tensor(z, dtype=torch.float64))
+        return tuple(np.ascontiguousarray(t.numpy()) for t in outputs)
+
+    def mean_nll(self, z: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """(B,) mean NLL in nats per point (m) at scaled inputs z (B, M) of normalised points
+        (P, 3)."""
+        out = np.empty(len(z))
+        _mixture_mean_nll(np.ascontiguousarray(points, dtype=np.float64), *self._mixtures(z), out)
+        return out + self._log_jacobian
+
+    def nll(self, displacements: np.ndarray, points: np.ndarray) -> float:
+        """Mean NLL (nats per point, m) of all ``points`` under GMM(displacements)."""
+        return float(self.mean_nll(self.scaled(displacements)[None], self._normalised(points))[0])
 
     def objective(self, z: np.ndarray, points: np.ndarray) -> tuple[float, np.ndarray]:
         """Mean NLL (nats per point, m) and its exact gradient at scaled inputs z (M,) for
-        normalised points (P, 3). The mixture's part of the chain rule is written out in numpy
+        normalised points (P, 3). The mixture's part of the chain rule is a compiled loop
         (responsibilities; a closed form), the network's is torch's autograd, given that
         gradient as the vector of its vector-Jacobian product: the same numbers as autograd
-        through both, at a third of the cost for a few hundred points."""
+        through both, at a tenth of the cost for a few hundred points."""
         zt = torch.tensor(z[None], dtype=torch.float64, requires_grad=True)
         log_w_t, means_t, u_t = self.network(zt)
-        log_w, means, u = (t.detach().numpy()[0] for t in (log_w_t, means_t, u_t))
-        d = points[:, None, :] - means[None]  # (P, K, 3)
-        diag = np.exp(u[:, 0:3])
-        a, b, c = u[:, 3], u[:, 4], u[:, 5]
-        r0 = diag[:, 0] * d[..., 0] + a * d[..., 1] + b * d[..., 2]
-        r1 = diag[:, 1] * d[..., 1] + c * d[..., 2]
-        r2 = diag[:, 2] * d[..., 2]
-        log_n = u[:, 0:3].sum(-1) - 0.5 * (r0 * r0 + r1 * r1 + r2 * r2) - 1.5 * LOG_2PI
-        joint = log_w + log_n  # (P, K)
-        peak = joint.max(axis=1, keepdims=True)
-        weights = np.exp(joint - peak)
-        total = weights.sum(axis=1, keepdims=True)
-        value = -float((np.log(total) + peak).mean()) + self._log_jacobian
-        w = -(weights / total) / len(points)  # dL/dlog N_pk = dL/dlog w_k per point
-        g_log_w = w.sum(axis=0)
-        # dlogN/dmu = Ubar^T r; dlogN/dUbar = -r d^T (upper triangle)
-        s0, s1, s2 = (w * r0).sum(0), (w * r1).sum(0), (w * r2).sum(0)
-        g_means = np.stack(
-            [diag[:, 0] * s0, a * s0 + diag[:, 1] * s1, b * s0 + c * s1 + diag[:, 2] * s2], -1
+        log_w, means, u = (
+            np.ascontiguousarray(t.detach().numpy()[0]) for t in (log_w_t, means_t, u_t)
         )
-        wr0, wr1, wr2 = w * r0, w * r1, w * r2
-        g_u = np.empty_like(u)
-        g_u[:, 0] = g_log_w - diag[:, 0] * (wr0 * d[..., 0]).sum(0)
-        g_u[:, 1] = g_log_w - diag[:, 1] * (wr1 * d[..., 1]).sum(0)
-        g_u[:, 2] = g_log_w - diag[:, 2] * (wr2 * d[..., 2]).sum(0)
-        g_u[:, 3] = -(wr0 * d[..., 1]).sum(0)
-        g_u[:, 4] = -(wr0 * d[..., 2]).sum(0)
-        g_u[:, 5] = -(wr1 * d[..., 2]).sum(0)
+        g_log_w, g_means, g_u = np.empty_like(log_w), np.empty_like(means), np.empty_like(u)
+        value = self._log_jacobian + _mixture_mean_nll_gradient(
+            np.ascontiguousarray(points, dtype=np.float64), log_w, means, u, g_log_w, g_means, g_u
+        )
         # outputs that do not depend on z (a fixed weight, say) have no graph to go through
         pairs = [
             (t, torch.as_tensor(g[None]))
@@ -229,14 +311,7 @@ class LikelihoodIK:
         s = self.settings
         candidates = rng.uniform(-1.0, 1.0, size=(s.coarse_candidates, self.n_tendons))
         subset = points[rng.choice(len(points), min(len(points), s.coarse_points), replace=False)]
-        # float32 and the trained network itself: the sweep only ranks candidates
-        with torch.no_grad():
-            log_w, means, u = self.model.network(torch.as_tensor(candidates, dtype=torch.float32))
-            normalised = torch.as_tensor(
-                self.model.normalisation.points(subset), dtype=torch.float32
-            )
-            log_p = mixture_log_density(normalised.expand(len(candidates), -1, -1), log_w, means, u)
-        return candidates, (-log_p.mean(-1)).double().numpy() + self._log_jacobian
+        return candidates, self.mean_nll(candidates, self._normalised(subset))
 
     def solve(
         self,
@@ -256,7 +331,7 @@ class LikelihoodIK:
             else cloud[rng.choice(len(cloud), s.points, replace=False)]
         )
 
-        target = self.model.normalisation.points(used)
+        target = self._normalised(used)
 
         def objective(z: np.ndarray) -> tuple[float, np.ndarray]:
             return self.objective(z, target)
