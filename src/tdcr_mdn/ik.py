@@ -599,8 +599,11 @@ def evaluate_ik(
         robot,
         truth,
     )
+    # compiled code and the atlas once, before any worker forks and before any solve is timed
+    evaluation.solver.nll(test.displacements[0], test.points[:1].astype(np.float64))
+    evaluation.solver.objective(np.zeros(evaluation.solver.n_tendons), np.zeros((1, 3)))
     if robot is not None:
-        robot.tip_ik(np.zeros(3), robot.rod.spec.displacement_limits[:, 0])  # the atlas, once
+        robot.tip_ik(np.zeros(3), robot.rod.spec.displacement_limits[:, 0])
     rows: list[dict[str, Any]] = []
     began = time.perf_counter()
 
