@@ -5,8 +5,11 @@
 Times, on one pinned core, the bound of --samples configurations drawn uniformly inside the
 limits (valid or not; an invalid component costs nothing) and of the valid ones alone, with
 the model's GMM from the compiled forward pass, in the generated chest cavity of the default
-config. Without --model it uses an untrained network of the paper-scale architecture with
-K = 5 (the bound's cost depends on K and the mesh, little on the weights). Target: <= 5 ms.
+config. The model defaults to the paper-scale sweep's K = 5 (results/models/default/K5).
+Without one, it times an untrained network of the paper-scale architecture with K = 5 and
+says so: its Gaussians are as broad as the workspace, so every triangle of the mesh is within
+reach of every component, a worst case several times slower than a trained model's bound
+(whose components are millimetres wide). Target: <= 5 ms.
 """
 
 from __future__ import annotations
@@ -32,13 +35,17 @@ from tdcr_mdn.timing import machine_info, pin_to_one_core, time_calls  # noqa: E
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--model")
+    parser.add_argument("--model", default=os.path.join("results", "models", "default", "K5"))
     parser.add_argument("--samples", type=int, default=500)
     args = parser.parse_args(argv)
     cpu = pin_to_one_core()
-    if args.model:
+    trained = os.path.isfile(os.path.join(args.model, "model.json"))
+    if trained:
         model = load_model(args.model)
     else:
+        print(
+            f"no model in {args.model}: timing an untrained network (a worst case)", file=sys.stderr
+        )
         limits = np.array([[-0.01, 0.04]] * 4)
         norm = Normalisation(limits, np.array([0.0, 0.0, 0.1]), np.array([0.03, 0.03, 0.05]))
         model = TrainedModel(MixtureDensityNetwork(4, 5), norm, TrainSettings(components=5), {})
@@ -50,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     valid = configurations[ValidityChecker(model, environment).valid(configurations)]
     every, _ = time_calls(bound, configurations, warmup=20)
     report = {
+        "model": args.model if trained else "untrained (worst case: broad Gaussians)",
         "components": model.settings.components,
         "triangles": len(environment.triangles),
         "all_configurations": every.to_dict(),
