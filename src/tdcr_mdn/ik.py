@@ -186,9 +186,8 @@ def _mixture_mean_nll_gradient(points, log_w, means, u, g_log_w, g_means, g_u):
     joint = np.empty(n_components)
     r, d = np.empty((n_components, 3)), np.empty((n_components, 3))
     wr = np.zeros((n_components, 3))  # sum_p w_pk r_pk
-    wrd = np.zeros(
-        (n_components, 6)
-    )  # sum_p w_pk r_pk,i d_pk,j: (0,0) (1,1) (2,2) (0,1) (0,2) (1,2)
+    # sum_p w_pk r_pk,i d_pk,j for the entries (0,0) (1,1) (2,2) (0,1) (0,2) (1,2) of Ubar
+    wrd = np.zeros((n_components, 6))
     g_log_w[:] = 0.0
     total = 0.0
     for p in range(n_points):
