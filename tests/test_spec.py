@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import yaml
-from conftest import spec_dict, straight_tendon
+from conftest import PAPER_ROBOT, spec_dict, straight_tendon
 
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.robot import load_robot_spec, robot_spec_from_dict
@@ -77,7 +77,11 @@ def _broken(edit) -> dict:
         ),
         (
             lambda d: d["tendons"][0].update(displacement_limits=[0.04, -0.01]),
-            "tendons[0].displacement_limits: [0.04, -0.01] must be [min, max]",
+            "tendons[0].displacement_limits: [0.04, -0.01] must be [min, max] with min < max",
+        ),
+        (
+            lambda d: d["tendons"][0].update(displacement_limits=[0.01, 0.01]),
+            "tendons[0].displacement_limits: [0.01, 0.01] must be [min, max] with min < max",
         ),
         (
             lambda d: d["tendons"][0].update(displacement_limits=[0.01]),
@@ -88,6 +92,44 @@ def _broken(edit) -> dict:
         (lambda d: d["disks"].update(count=2.5), "disks.count: 2.5 is not of type 'integer'"),
         (lambda d: d["backbone"].update(lenght=0.2), "backbone: Additional properties"),
         (lambda d: d.update(tendons=[]), "tendons: [] should be non-empty"),
+        # numbers that are not finite, wherever they are (NaN passes every JSON Schema bound)
+        (lambda d: d["backbone"].update(length=float("nan")), "backbone.length: nan is not a"),
+        (
+            lambda d: d["backbone"].update(youngs_modulus=float("inf")),
+            "backbone.youngs_modulus: inf is not a finite number",
+        ),
+        (
+            lambda d: d["tendons"][0].update(angle=[0.0, float("-inf")]),
+            "tendons[0].angle[1]: -inf is not a finite number",
+        ),
+        (
+            lambda d: d["tendons"][0].update(displacement_limits=[float("nan"), 0.04]),
+            "tendons[0].displacement_limits[0]: nan is not a finite number",
+        ),
+        # a discretisation that would take minutes and gigabytes per solve
+        (lambda d: d["backbone"].update(ds=1.0e-9), "backbone.ds: 1e-09 m gives 2e+08 integ"),
+        (lambda d: d["backbone"].update(ds=0.2 / 2001), "more than 2000"),
+        # physically impossible values
+        (lambda d: d["backbone"].update(poisson_ratio=0.6), "backbone.poisson_ratio: 0.6"),
+        (lambda d: d["backbone"].update(poisson_ratio=-1.0), "backbone.poisson_ratio: -1.0"),
+        (
+            lambda d: d["backbone"].update(youngs_modulus=1e13),
+            "backbone.youngs_modulus: 10000000000000.0 is greater",
+        ),
+        (lambda d: d["disks"].update(density=1e5), "disks.density: 100000.0 is greater"),
+        (
+            lambda d: d["backbone"].update(inner_radius=0.003),
+            "backbone.inner_radius: 0.003 must be below outer_radius (0.003)",
+        ),
+        (
+            lambda d: d["disks"].update(radius=0.003),
+            "disks.radius: 0.003 m must be larger than backbone.outer_radius (0.003 m)",
+        ),
+        (lambda d: d["disks"].update(count=100), "disks: 100 disks of thickness 0.003 m overlap"),
+        (
+            lambda d: d["tendons"][0].update(angle=[0.0, 1e200]),
+            "tendons[0]: its routing or the routing's derivatives overflow",
+        ),
     ],
 )
 def test_a_bad_spec_gives_one_line_naming_the_field(edit, message):
@@ -110,6 +152,15 @@ def test_file_errors_name_the_file(tmp_path):
     empty.write_text("")
     with pytest.raises(TdcrError, match=r"empty\.yaml: .*'backbone' is a required property"):
         load_robot_spec(empty)
+
+
+def test_a_spec_file_with_nan_names_the_file_and_field(tmp_path):
+    path = tmp_path / "robot.yaml"
+    path.write_text(PAPER_ROBOT.read_text().replace("length: 0.2", "length: .nan"))
+    assert ".nan" in path.read_text()
+    with pytest.raises(TdcrError) as error:
+        load_robot_spec(path)
+    assert str(error.value) == f"{path}: backbone.length: nan is not a finite number"
 
 
 def test_yaml_1_2_floats_and_optional_densities(tmp_path):

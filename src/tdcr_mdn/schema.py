@@ -3,11 +3,21 @@
 One mechanism for every schema in the project: defaults from the schema are filled in, then the
 document is validated, and the first problem becomes a one-line :class:`TdcrError` that names the
 source file and the dotted path of the field (``tendons[2].max_tension``).
+
+Two rules hold beyond JSON Schema: every number in a document is finite (JSON Schema's bounds
+let NaN through, as every comparison with it is false, and no setting means anything at NaN or
+infinity), and the project's keyword ``ordered`` keeps ranges in order::
+
+    ordered: {properties: [min, max]}     # an object: min < max (element-wise for lists)
+    ordered: {items: true}                # a list: its items increase
+    ordered: {items: true, strict: false} # ... or stay equal
 """
 
 from __future__ import annotations
 
 import copy
+import itertools
+import math
 import re
 from collections.abc import Mapping
 from pathlib import Path
@@ -114,8 +124,59 @@ def _fill_defaults(instance: Any, schema: Mapping[str, Any]) -> None:
             _fill_defaults(item, schema["items"])
 
 
+def _non_finite(value: Any, path: tuple = ()) -> tuple[tuple, float] | None:
+    """The path and value of the first NaN or infinity in a document (nested mappings and
+    lists), or None."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return path, value
+    if isinstance(value, (Mapping, list, tuple)):
+        items = value.items() if isinstance(value, Mapping) else enumerate(value)
+        for key, item in items:
+            found = _non_finite(item, (*path, key))
+            if found is not None:
+                return found
+    return None
+
+
+def _ordered(validator: Any, rule: Mapping[str, Any], instance: Any, schema: Any):
+    """The ``ordered`` keyword: a range's lower end below its upper end (see the module)."""
+    strict = rule.get("strict", True)
+    relation = "below" if strict else "at most"
+
+    def number(value: Any) -> bool:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+    def out_of_order(lower: Any, upper: Any) -> bool:
+        return number(lower) and number(upper) and (lower >= upper if strict else lower > upper)
+
+    if "properties" in rule and validator.is_type(instance, "object"):
+        low, high = rule["properties"]
+        if low not in instance or high not in instance:
+            return
+        lower, upper = instance[low], instance[high]
+        pairs = (
+            zip(lower, upper, strict=False)
+            if isinstance(lower, list) and isinstance(upper, list)
+            else []
+        )
+        if any(out_of_order(a, b) for a, b in [(lower, upper), *pairs]):
+            where = " in every coordinate" if isinstance(lower, list) else ""
+            yield jsonschema.ValidationError(
+                f"{lower} must be {relation} {high} ({upper}){where}", path=[low]
+            )
+    elif rule.get("items") and validator.is_type(instance, "array"):
+        if any(out_of_order(a, b) for a, b in itertools.pairwise(instance)):
+            sign = "<" if strict else "<="
+            form = f"[min, max] with min {sign} max" if len(instance) == 2 else "in order"
+            yield jsonschema.ValidationError(f"{instance} must be {form}")
+
+
+_Validator = jsonschema.validators.extend(jsonschema.Draft202012Validator, {"ordered": _ordered})
+
+
 def validate(document: Any, schema: Mapping[str, Any], source: str) -> Any:
-    """Return a copy of ``document`` with schema defaults filled in, or raise TdcrError.
+    """Return a copy of ``document`` with schema defaults filled in, or raise TdcrError: for the
+    first number that is not finite, else the schema's best-matching error.
 
     ``source`` names the document in the message (a file path, or e.g. ``"--config"``).
     """
@@ -123,7 +184,11 @@ def validate(document: Any, schema: Mapping[str, Any], source: str) -> Any:
         document = {}
     document = copy.deepcopy(document)
     _fill_defaults(document, schema)
-    validator = jsonschema.Draft202012Validator(schema)
+    found = _non_finite(document)
+    if found is not None:
+        path, value = found
+        raise TdcrError(f"{source}: {field_path(path)}: {value} is not a finite number")
+    validator = _Validator(schema)
     error = jsonschema.exceptions.best_match(validator.iter_errors(document))
     if error is not None:
         raise TdcrError(f"{source}: {field_path(error.absolute_path)}: {error.message}")
@@ -131,6 +196,7 @@ def validate(document: Any, schema: Mapping[str, Any], source: str) -> Any:
 
 
 def load_schema(path: str | Path) -> dict[str, Any]:
+    """Read a JSON schema in YAML and check it against its meta-schema."""
     schema = load_yaml(path, "schema")
     jsonschema.Draft202012Validator.check_schema(schema)
     return schema

@@ -28,6 +28,10 @@ import numpy as np
 from tdcr_mdn import schema
 from tdcr_mdn.errors import TdcrError
 
+# integration steps (length / ds) at most: a solve takes about 2.5 us per step on one core, and
+# the simulation and timing stages solve tens of thousands of times (40 for the paper's robot)
+MAX_STEPS = 2000
+
 
 @dataclass(frozen=True)
 class Backbone:
@@ -211,30 +215,43 @@ def load_robot_spec(path: str | Path) -> RobotSpec:
 
 
 def _check_consistency(spec: RobotSpec) -> None:
-    """Checks across fields that the schema cannot express."""
-    b, src = spec.backbone, spec.source
-    if b.inner_radius >= b.outer_radius:
-        raise TdcrError(
-            f"{src}: backbone.inner_radius: {b.inner_radius} must be smaller than "
-            f"backbone.outer_radius ({b.outer_radius})"
-        )
+    """Checks across fields that the schema cannot express (the schema keeps every number
+    finite, inner_radius below outer_radius and each displacement_limits in order)."""
+    b, disks, src = spec.backbone, spec.disks, spec.source
     if b.ds > b.length:
         raise TdcrError(f"{src}: backbone.ds: {b.ds} is longer than backbone.length ({b.length})")
+    if b.length / b.ds > MAX_STEPS:
+        raise TdcrError(
+            f"{src}: backbone.ds: {b.ds} m gives {b.length / b.ds:.3g} integration steps over "
+            f"backbone.length ({b.length} m), more than {MAX_STEPS}: every solve integrates "
+            "each step and every shape holds each node"
+        )
+    if disks.count > 0 and disks.radius <= b.outer_radius:
+        raise TdcrError(
+            f"{src}: disks.radius: {disks.radius} m must be larger than "
+            f"backbone.outer_radius ({b.outer_radius} m)"
+        )
+    if disks.count * disks.thickness > b.length:
+        raise TdcrError(
+            f"{src}: disks: {disks.count} disks of thickness {disks.thickness} m overlap on "
+            f"backbone.length ({b.length} m)"
+        )
     s = np.linspace(0.0, b.length, 4 * b.steps + 1)
     for i, tendon in enumerate(spec.tendons):
-        lo, hi = tendon.displacement_limits
-        if not lo < hi:
+        with np.errstate(over="ignore", invalid="ignore"):  # overflow is reported below
+            routing = tendon.routing(s)
+        if not np.all(np.isfinite(routing)):
             raise TdcrError(
-                f"{src}: tendons[{i}].displacement_limits: [{lo}, {hi}] must be [min, max] "
-                "with min < max"
+                f"{src}: tendons[{i}]: its routing or the routing's derivatives overflow along "
+                "the backbone"
             )
         distance = tendon.distance_at(s)
         if np.any(distance < 0.0):
             raise TdcrError(
                 f"{src}: tendons[{i}].distance: negative at s = {s[np.argmax(distance < 0)]:.4g} m"
             )
-        if spec.disks.count > 0 and np.any(distance > spec.disks.radius):
+        if disks.count > 0 and np.any(distance > disks.radius):
             raise TdcrError(
                 f"{src}: tendons[{i}].distance: {distance.max():.4g} m lies outside the disks "
-                f"(disks.radius = {spec.disks.radius} m)"
+                f"(disks.radius = {disks.radius} m)"
             )
