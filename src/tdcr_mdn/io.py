@@ -1,7 +1,9 @@
 """Writing results so that a failure never leaves a partial file or folder behind.
 
 Everything is written under a temporary name in the destination's folder and renamed into
-place only once complete (a rename within one file system is atomic).
+place only once complete (a rename within one file system is atomic). A folder replaces only
+an earlier version of itself, never a folder holding anything else. The file system's refusals
+to create or rename an output (permissions, a read-only disk) becomes a one-line TdcrError.
 """
 
 from __future__ import annotations
@@ -11,11 +13,13 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+
+from tdcr_mdn.errors import TdcrError
 
 
 def _umask() -> int:
@@ -24,35 +28,96 @@ def _umask() -> int:
     return mask
 
 
+def cannot_write(path: str | Path, error: OSError) -> TdcrError:
+    """The one-line error for an output that the file system refuses (permissions, a
+    read-only or full disk, a missing parent)."""
+    return TdcrError(f"{path}: cannot write ({error.strerror or error})")
+
+
 @contextlib.contextmanager
 def atomic_file(path: str | Path, mode: str = "w") -> Iterator[IO]:
-    """An open temporary file that becomes ``path`` when the block succeeds."""
+    """An open temporary file that becomes ``path`` when the block succeeds. TdcrError when
+    the file system refuses the temporary or the rename."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as error:
+        raise cannot_write(path, error) from None
     try:
         with os.fdopen(fd, mode) as handle:
             yield handle
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; results are for everyone
-        os.replace(tmp, path)
+        try:
+            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; results are for everyone
+            os.replace(tmp, path)
+        except OSError as error:
+            raise cannot_write(path, error) from None
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
 
 
-@contextlib.contextmanager
-def atomic_folder(path: str | Path) -> Iterator[Path]:
-    """A temporary folder that replaces ``path`` (and whatever was there) when the block
-    succeeds."""
+def check_replaceable(path: str | Path, names: Collection[str], what: str = "folder") -> None:
+    """TdcrError unless ``path`` may be replaced by a folder of ``names``: it does not exist, or
+    it is a real folder (not a link) that holds nothing but entries of those names and does
+    not hold the working directory. ``what`` names such a folder in the message."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}."))
+    if path.is_symlink():
+        raise TdcrError(f"{path}: is a symbolic link; give the {what} itself")
+    if not path.exists():
+        return
+    if not path.is_dir():
+        raise TdcrError(f"{path}: exists and is not a folder; not replaced")
+    resolved, cwd = path.resolve(), Path.cwd().resolve()
+    if cwd == resolved or resolved in cwd.parents:
+        raise TdcrError(f"{path}: holds the working directory; not replaced")
+    try:
+        foreign = sorted(entry.name for entry in path.iterdir() if entry.name not in names)
+    except OSError as error:
+        raise TdcrError(f"{path}: cannot list ({error.strerror or error})") from None
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+        raise TdcrError(
+            f"{path}: not empty and not a {what} (it holds {shown}); not replaced: "
+            "give a new or empty folder"
+        )
+
+
+@contextlib.contextmanager
+def atomic_folder(path: str | Path, names: Collection[str] | None = None) -> Iterator[Path]:
+    """A temporary folder that becomes ``path`` when the block succeeds.
+
+    An existing ``path`` is replaced only when :func:`check_replaceable` allows it for
+    ``names`` (default: the names the block wrote), so nothing but an earlier version of the
+    same output is ever deleted; ``names`` given, that is checked before the block runs too.
+    The old folder is moved aside before the new one takes its place, and removed after.
+    TdcrError when the check fails or the file system refuses.
+    """
+    path = Path(path)
+    if names is not None:
+        check_replaceable(path, names)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}."))
+    except OSError as error:
+        raise cannot_write(path, error) from None
+    old = staging.with_name(staging.name + ".old")
     try:
         yield staging
-        os.chmod(staging, 0o777 & ~_umask())
-        if path.exists():
-            shutil.rmtree(path)
-        os.replace(staging, path)
+        check_replaceable(path, {p.name for p in staging.iterdir()} if names is None else names)
+        try:
+            os.chmod(staging, 0o777 & ~_umask())
+            if path.exists():
+                os.replace(path, old)
+            try:
+                os.replace(staging, path)
+            except OSError:
+                if old.exists():
+                    os.replace(old, path)
+                raise
+        except OSError as error:
+            raise cannot_write(path, error) from None
+        shutil.rmtree(old, ignore_errors=True)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
