@@ -17,6 +17,7 @@ public, validated API.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -77,6 +78,35 @@ def _vector3(value: Sequence[float] | None, name: str) -> np.ndarray:
     return out
 
 
+def check_within(
+    values: Sequence[float] | np.ndarray,
+    name: str,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    unit: str,
+    source: str,
+    limit: str,
+) -> np.ndarray:
+    """A copy of values as an (M,) float array, M = len(lower), each finite and within
+    [lower, upper], or TdcrError naming the first that is not and its limit (``limit``
+    formatted with its index ``i``, e.g. "tendons[{i}].max_tension") in ``source``."""
+    arr = np.array(values, dtype=float)
+    if arr.ndim != 1:
+        arr = arr.reshape(-1)
+    m = len(lower)
+    if arr.shape[0] != m:
+        raise TdcrError(f"expected {m} {name} (one per tendon in {source}), got {arr.size}")
+    i = _kernels.first_outside(arr, lower, upper)  # NaN counts as outside
+    if i >= 0:
+        if not np.isfinite(arr[i]):
+            raise TdcrError(f"{name}[{i}] = {arr[i]} is not a finite number")
+        raise TdcrError(
+            f"{name}[{i}] = {arr[i]} {unit} is outside [{lower[i]}, {upper[i]}] "
+            f"({limit.format(i=i)} in {source})"
+        )
+    return arr
+
+
 class CosseratRod:
     """The statics model of one robot spec. Thread-compatible, not thread-safe (scratch buffers).
 
@@ -116,6 +146,7 @@ class CosseratRod:
         self._tau_max = spec.max_tensions
         self._limits = spec.displacement_limits
         self._zero_m = np.zeros(m)
+        self._ones = np.ones(size)
         # Path lengths of the straight, unloaded robot (the zero of every displacement),
         # computed by the same integrator so that zero tension gives exactly zero displacement.
         self.straight_lengths = self._integrate(np.zeros(m))[-1, _kernels.STATE :].copy()
@@ -166,23 +197,38 @@ class CosseratRod:
         self, values, name: str, lower: np.ndarray, upper: np.ndarray, unit: str, limit_field: str
     ) -> np.ndarray:
         """A copy of values as an (M,) float array within [lower, upper], or TdcrError."""
-        arr = np.array(values, dtype=float)
-        if arr.ndim != 1:
-            arr = arr.reshape(-1)
-        m = self.spec.n_tendons
-        if arr.shape[0] != m:
-            raise TdcrError(
-                f"expected {m} {name} (one per tendon in {self.spec.source}), got {arr.size}"
+        return check_within(
+            values, name, lower, upper, unit, self.spec.source, f"tendons[{{i}}].{limit_field}"
+        )
+
+    def _check_shape(
+        self,
+        nodes: np.ndarray,
+        name: str,
+        values: np.ndarray,
+        unit: str,
+        gravity,
+        tip_force,
+        tip_moment,
+    ) -> None:
+        """TdcrError when a solve's shape is not finite: the integration diverged under these
+        loads. NaN propagates along the rod, so the tip's row tells; its dot product with ones
+        is finite only when every entry is, and costs a third of np.isfinite(...).all()."""
+        if math.isfinite(nodes[-1].dot(self._ones)):
+            return
+        loads = [
+            f"{load} {list(map(float, vector))} {load_unit}"
+            for load, vector, load_unit in (
+                ("gravity", gravity, "m/s^2"),
+                ("tip_force", tip_force, "N"),
+                ("tip_moment", tip_moment, "N m"),
             )
-        i = _kernels.first_outside(arr, lower, upper)  # NaN counts as outside
-        if i >= 0:
-            if not np.isfinite(arr[i]):
-                raise TdcrError(f"{name}[{i}] = {arr[i]} is not a finite number")
-            raise TdcrError(
-                f"{name}[{i}] = {arr[i]} {unit} is outside [{lower[i]}, {upper[i]}] "
-                f"(tendons[{i}].{limit_field} in {self.spec.source})"
-            )
-        return arr
+            if vector is not None
+        ]
+        raise TdcrError(
+            f"{name} {values.tolist()} {unit}{' with ' + ', '.join(loads) if loads else ''}: "
+            "the Cosserat solve did not converge (the shape is not finite; smaller loads may)"
+        )
 
     # -- public API ----------------------------------------------------------------------------
 
@@ -204,6 +250,7 @@ class CosseratRod:
             tensions, "tensions", self._zero_m, self._tau_max, "N", "max_tension"
         )
         nodes = self._integrate(tau, self._loads(gravity, tip_force, tip_moment))
+        self._check_shape(nodes, "tensions", tau, "N", gravity, tip_force, tip_moment)
         return self._shape(tau, nodes)
 
     def solve_displacements(
@@ -256,4 +303,5 @@ class CosseratRod:
                 f"displacements {q.tolist()} m: the tension solve did not converge "
                 f"(residual {self._stats[3]:.3g} m after {int(self._stats[0])} iterations)"
             )
+        self._check_shape(self._nodes, "displacements", q, "m", gravity, tip_force, tip_moment)
         return self._shape(tau, self._nodes, compliance, int(self._stats[0]))
