@@ -24,11 +24,15 @@ data``; a header is a run of ``u32 len, name=value`` fields. Integers are little
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import math
 import os
 import struct
+import sys
 import tempfile
+import threading
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -611,28 +615,106 @@ def _float32_value(value: float) -> float:
 
 _READ_POLL_MS = 100  # how often the reader checks for the end of playback
 _READ_STALL_S = 30.0  # no frame for this long while playing: give up rather than hang
+# The longest one librealsense call may take before the watchdog ends the process; opening a
+# paper-scale bag takes well under a second.
+CALL_LIMIT_S = 60.0
+
+
+class _Watchdog:
+    """Ends the process with one line when a librealsense call outlasts CALL_LIMIT_S: a C++ call
+    cannot be interrupted from Python, and a corrupt recording can make one spin forever."""
+
+    def __init__(self, path: Path) -> None:
+        self._path = path
+        self._lock = threading.Lock()
+        self._deadline: float | None = None
+        self._what = ""
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"watchdog {path}", daemon=True)
+        self._thread.start()
+
+    @contextlib.contextmanager
+    def bound(self, what: str) -> Iterator[None]:
+        """The block (one librealsense call) must end within CALL_LIMIT_S."""
+        with self._lock:
+            self._deadline, self._what = time.monotonic() + CALL_LIMIT_S, what
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._deadline = None
+
+    def close(self) -> None:
+        self._done.set()
+        self._thread.join()
+
+    def _run(self) -> None:
+        # Polls rather than being woken per call: arming costs a lock, not a thread switch.
+        while not self._done.wait(min(1.0, CALL_LIMIT_S / 4)):
+            with self._lock:
+                late = self._deadline is not None and time.monotonic() > self._deadline
+                what = self._what
+            if late:
+                from tdcr_mdn.capture.recording import locate_fault
+
+                try:
+                    fault = locate_fault(self._path)
+                except Exception:  # the process ends either way; the line must come out
+                    fault = None
+                line = (
+                    f"{self._path}: librealsense did not return from {what} within "
+                    f"{CALL_LIMIT_S:g} s" + (f"; the file is damaged: {fault}" if fault else "")
+                )
+                _exit_with(line)
+
+
+def _exit_with(line: str) -> None:
+    """Print one error line (to the job's log if stderr is redirected, and to the terminal) and
+    end the process at once, from any thread."""
+    for stream in dict.fromkeys([sys.stderr, sys.__stderr__]):
+        try:
+            stream.write(f"tdcr-mdn: error: {line}\n")
+            stream.flush()
+        except (AttributeError, OSError, ValueError):
+            pass
+    os._exit(2)
 
 
 def read_depth_frames(path: str | os.PathLike[str]) -> Iterator[DepthFrame]:
-    """Every depth frame of a bag via pyrealsense2 playback with set_real_time(False) (none
-    dropped; works with or without a colour stream), in order."""
+    """Every depth frame of a .bag or .db3 via pyrealsense2 playback, not real time (works with
+    or without a colour stream), in order. The container is checked first
+    (:func:`tdcr_mdn.capture.recording.check_recording`) and the frames delivered are counted
+    against its index: a corrupt file or a lost frame raises TdcrError naming the file and
+    where, never a shorter read; a librealsense call that hangs ends the process (status 2)."""
+    from tdcr_mdn.capture.recording import check_recording, locate_fault, missing_frames_message
+
     path = Path(path)
     if not path.is_file():
         raise TdcrError(f"{path}: no such bag file")
+    index = check_recording(path)
     rs = import_pyrealsense2()
+    watchdog = _Watchdog(path)
     pipe = rs.pipeline()
-    config = rs.config()
-    config.enable_device_from_file(str(path), repeat_playback=False)
-    config.enable_stream(rs.stream.depth)  # depth only: nothing waits to pair it with colour
+    started = False
+    delivered: list[tuple[int, float]] = []
     try:
-        profile = pipe.start(config)
-    except RuntimeError as error:
-        raise TdcrError(f"{path}: not a readable RealSense bag with depth ({error})") from None
-    try:
+        config = rs.config()
+        config.enable_device_from_file(str(path), repeat_playback=False)
+        config.enable_stream(rs.stream.depth)  # depth only: nothing waits to pair it with colour
+        try:
+            with watchdog.bound("opening the recording"):
+                # Real-time playback keeps only the newest frame, so a reader late after start()
+                # would lose the first ones: playback waits for the reader before any frame flows.
+                device = config.resolve(rs.pipeline_wrapper(pipe)).get_device()
+                device.as_playback().set_real_time(False)
+                profile = pipe.start(config)
+            started = True
+        except RuntimeError as error:
+            raise TdcrError(f"{path}: not a readable RealSense bag with depth ({error})") from None
         playback = profile.get_device().as_playback()
-        # Non-real-time playback waits for the consumer instead of dropping frames.
-        playback.set_real_time(False)
-        intr = profile.get_stream(rs.stream.depth).as_video_stream_profile().get_intrinsics()
+        stream = profile.get_stream(rs.stream.depth)
+        expected = index.depth_frames(stream.stream_index())
+        intr = stream.as_video_stream_profile().get_intrinsics()
         intrinsics = StreamIntrinsics(
             width=intr.width,
             height=intr.height,
@@ -644,26 +726,52 @@ def read_depth_frames(path: str | os.PathLike[str]) -> Iterator[DepthFrame]:
         )
         waited_s = 0.0
         while True:
-            ok, frames = pipe.try_wait_for_frames(_READ_POLL_MS)
+            try:
+                with watchdog.bound("waiting for a frame"):
+                    ok, frames = pipe.try_wait_for_frames(_READ_POLL_MS)
+                    if ok:
+                        frame = frames.get_depth_frame()
+                        number, stamp_ms = frame.get_frame_number(), frame.get_timestamp()
+                        units = frame.get_units()
+                        depth = np.asanyarray(frame.get_data()).copy()  # the buffer is recycled
+                    stopped = not ok and playback.current_status() == rs.playback_status.stopped
+            except RuntimeError as error:  # librealsense failing mid-file
+                fault = locate_fault(path)
+                raise TdcrError(
+                    f"{path}: librealsense failed after {len(delivered)} of {expected} depth "
+                    f"frames ({error})" + (f"; the file is damaged: {fault}" if fault else "")
+                ) from None
             if not ok:
-                if playback.current_status() == rs.playback_status.stopped:
-                    return  # end of file, and the queue is drained
+                if stopped:
+                    break  # end of file, and the queue is drained
                 waited_s += _READ_POLL_MS / 1000
                 if waited_s > _READ_STALL_S:
                     raise TdcrError(f"{path}: playback stalled (no frame for {waited_s:.0f} s)")
                 continue
             waited_s = 0.0
-            frame = frames.get_depth_frame()
-            units = frame.get_units()
             if not units > 0:
                 raise TdcrError(f"{path}: the bag records no depth units (Depth_Units option)")
+            # librealsense reports milliseconds; the bag holds whole nanoseconds.
+            time_s = round(stamp_ms * 1e6) / _NS
+            delivered.append((number, time_s))
+            if len(delivered) > expected:
+                raise TdcrError(
+                    f"{path}: playback delivered more depth frames than the file's index holds "
+                    f"({expected}): frame #{number} at {time_s} s"
+                )
             yield DepthFrame(
-                frame_number=frame.get_frame_number(),
-                # librealsense reports milliseconds; the bag holds whole nanoseconds.
-                time_s=round(frame.get_timestamp() * 1e6) / _NS,
-                depth=np.asanyarray(frame.get_data()).copy(),  # the frame's buffer is recycled
+                frame_number=number,
+                time_s=time_s,
+                depth=depth,
                 depth_units=_float32_value(units),
                 intrinsics=intrinsics,
             )
+        if len(delivered) != expected:
+            raise TdcrError(
+                missing_frames_message(path, delivered, expected, stream.stream_index())
+            )
     finally:
-        pipe.stop()
+        if started:
+            with watchdog.bound("stopping playback"):
+                pipe.stop()
+        watchdog.close()
