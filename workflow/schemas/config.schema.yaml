@@ -3,6 +3,8 @@ title: tdcr-mdn workflow configuration
 description: >
   Validated by workflow/rules/common.smk when Snakemake starts; missing keys take the defaults
   below. Paths are relative to the working directory, or to the repository when not found there.
+  Every number must be finite, and each range (ordered: ...) in order. The maxima on counts keep
+  one number from asking for hours or gigabytes by mistake; each says what it multiplies.
 type: object
 additionalProperties: false
 properties:
@@ -29,8 +31,9 @@ properties:
       workspace_samples:
         type: integer
         minimum: 1
+        maximum: 100000
         default: 2000
-        description: random configurations whose tips show the workspace
+        description: random configurations whose tips show the workspace (one Cosserat solve each)
   raw:
     type: object
     additionalProperties: false
@@ -56,21 +59,22 @@ properties:
           levels:
             description: values per tendon between its limits (one number, or one per tendon)
             oneOf:
-              - {type: integer, minimum: 1}
-              - {type: array, minItems: 1, items: {type: integer, minimum: 1}}
+              - {type: integer, minimum: 1, maximum: 1000}
+              - {type: array, minItems: 1, items: {type: integer, minimum: 1, maximum: 1000}}
             default: 8
           max_total_pull:
             description: keep configurations whose summed positive displacement is at most this, m (null keeps all)
             type: [number, "null"]
             exclusiveMinimum: 0
             default: 0.075
-      starts_per_configuration: {type: integer, minimum: 1, default: 5}
+      starts_per_configuration: {type: integer, minimum: 1, maximum: 1000, default: 5, description: "captures per configuration, each from another start (each is simulated and filmed)"}
       shards:
         type: integer
         minimum: 1
+        maximum: 10000
         default: 8
         description: collection sessions, simulated as parallel jobs
-      frames_per_capture: {type: integer, minimum: 1, default: 1}
+      frames_per_capture: {type: integer, minimum: 1, maximum: 1000, default: 1, description: "depth frames per camera per capture (each a rendered frame in the bags)"}
       capture_period:
         type: number
         exclusiveMinimum: 0
@@ -88,7 +92,7 @@ properties:
               - {type: number, minimum: 0}
               - {type: array, items: {type: number, minimum: 0}}
             default: [0.0004, 0.0004, 0.0004, 0.0006]
-          operators: {type: integer, minimum: 1, default: 8}
+          operators: {type: integer, minimum: 1, maximum: 10000, default: 8, description: play operators per tendon (each one is updated at every step)}
           capstan_loss:
             description: fraction of the tension lost or gained along a tendon by friction
             oneOf:
@@ -127,15 +131,16 @@ properties:
         additionalProperties: false
         default: {}
         properties:
-          width: {type: integer, minimum: 16, default: 424}
-          height: {type: integer, minimum: 16, default: 240}
+          width: {type: integer, minimum: 16, maximum: 1280, default: 424, description: "pixels (the D405's largest depth image is 1280 x 720)"}
+          height: {type: integer, minimum: 16, maximum: 720, default: 240, description: pixels}
           hfov_deg: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 180, default: 87.0}
-          fps: {type: integer, minimum: 1, default: 30}
+          fps: {type: integer, minimum: 1, maximum: 90, default: 30, description: "frames per second (the D405 streams depth at 90 at most)"}
           depth_units: {type: number, exclusiveMinimum: 0, default: 0.0001, description: "m per unit"}
           noise:
             type: object
             additionalProperties: false
             default: {}
+            ordered: {properties: [min_range, max_range]}
             properties:
               noise_per_m2: {type: number, minimum: 0, default: 0.005, description: "sigma = c z^2, 1/m"}
               min_range: {type: number, minimum: 0, default: 0.07}
@@ -144,13 +149,15 @@ properties:
               edge_jump: {type: number, exclusiveMinimum: 0, default: 0.01}
               edge_dropout: {type: number, minimum: 0, maximum: 1, default: 0.5}
               dropout: {type: number, minimum: 0, maximum: 1, default: 0.002}
-              holes_per_frame: {type: number, minimum: 0, default: 2.0}
+              holes_per_frame: {type: number, minimum: 0, maximum: 1000, default: 2.0, description: mean number of depth holes per frame (each drawn and cut out in turn)}
               hole_radius_px:
                 type: array
                 minItems: 2
                 maxItems: 2
-                items: {type: number, minimum: 0}
+                items: {type: number, minimum: 0, maximum: 1280}
+                ordered: {items: true, strict: false}
                 default: [1.0, 3.0]
+                description: "[min, max] radius of a hole, pixels"
       cameras:
         type: array
         minItems: 1
@@ -179,7 +186,7 @@ properties:
         default: {}
         properties:
           amplitude_fraction: {type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
-          arrival_starts: {type: integer, minimum: 2, default: 40}
+          arrival_starts: {type: integer, minimum: 2, maximum: 10000, default: 40, description: starts of the figure's arrival sweep (one simulated capture each)}
   ingest:
     type: object
     additionalProperties: false
@@ -190,6 +197,7 @@ properties:
         additionalProperties: false
         default: {}
         description: bounding box around the robot's workspace in the robot base frame, m
+        ordered: {properties: [min, max]}
         properties:
           min: {type: array, minItems: 3, maxItems: 3, items: {type: number}, default: [-0.2, -0.2, 0.003]}
           max: {type: array, minItems: 3, maxItems: 3, items: {type: number}, default: [0.2, 0.2, 0.23]}
@@ -200,7 +208,7 @@ properties:
         description: statistical outlier removal per capture (open3d)
         properties:
           enabled: {type: boolean, default: false}
-          neighbours: {type: integer, minimum: 1, default: 20}
+          neighbours: {type: integer, minimum: 1, maximum: 1000, default: 20, description: nearest neighbours per point (a k-nearest search over every point)}
           std_ratio: {type: number, exclusiveMinimum: 0, default: 2.0}
       voxel_size:
         type: [number, "null"]
@@ -222,44 +230,46 @@ properties:
       components:
         description: the K of the sweep, one job each
         anyOf:
-          - {type: integer, minimum: 1}
-          - {type: array, minItems: 1, items: {type: integer, minimum: 1}}
+          - {type: integer, minimum: 1, maximum: 100}
+          - {type: array, minItems: 1, items: {type: integer, minimum: 1, maximum: 100}}
         default: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]
       hidden:
-        description: width of the trunk (a list sweeps it)
+        description: width of the trunk (a list sweeps it; the weights grow with its square)
         anyOf:
-          - {type: integer, minimum: 1}
-          - {type: array, minItems: 1, items: {type: integer, minimum: 1}}
+          - {type: integer, minimum: 1, maximum: 4096}
+          - {type: array, minItems: 1, items: {type: integer, minimum: 1, maximum: 4096}}
         default: 128
       depth:
         description: trunk layers (a list sweeps it)
         anyOf:
-          - {type: integer, minimum: 1}
-          - {type: array, minItems: 1, items: {type: integer, minimum: 1}}
+          - {type: integer, minimum: 1, maximum: 64}
+          - {type: array, minItems: 1, items: {type: integer, minimum: 1, maximum: 64}}
         default: 3
       learning_rate:
-        description: Adam's step size (a list sweeps it)
+        description: Adam's step size (a list sweeps it; above 1 training diverges)
         anyOf:
-          - {type: number, exclusiveMinimum: 0}
-          - {type: array, minItems: 1, items: {type: number, exclusiveMinimum: 0}}
+          - {type: number, exclusiveMinimum: 0, maximum: 1}
+          - {type: array, minItems: 1, items: {type: number, exclusiveMinimum: 0, maximum: 1}}
         default: 0.003
       points_per_configuration:
-        description: points sampled per configuration and step (a list sweeps it)
+        description: >-
+          points sampled per configuration and step (a list sweeps it; a step holds
+          batch_configurations times this many points, each against every component)
         anyOf:
-          - {type: integer, minimum: 1}
-          - {type: array, minItems: 1, items: {type: integer, minimum: 1}}
+          - {type: integer, minimum: 1, maximum: 16384}
+          - {type: array, minItems: 1, items: {type: integer, minimum: 1, maximum: 16384}}
         default: 256
       batch_configurations:
         description: configurations per minibatch (a list sweeps it)
         anyOf:
-          - {type: integer, minimum: 1}
-          - {type: array, minItems: 1, items: {type: integer, minimum: 1}}
+          - {type: integer, minimum: 1, maximum: 4096}
+          - {type: array, minItems: 1, items: {type: integer, minimum: 1, maximum: 4096}}
         default: 32
       epochs:
         description: passes over the training configurations at most (a list sweeps it)
         anyOf:
-          - {type: integer, minimum: 1}
-          - {type: array, minItems: 1, items: {type: integer, minimum: 1}}
+          - {type: integer, minimum: 1, maximum: 100000}
+          - {type: array, minItems: 1, items: {type: integer, minimum: 1, maximum: 100000}}
         default: 150
       patience:
         description: epochs without validation gain before stopping (a list sweeps it)
@@ -270,8 +280,8 @@ properties:
       validation_fraction:
         description: share of the training configurations held out for early stopping (a list sweeps it)
         anyOf:
-          - {type: number, exclusiveMinimum: 0}
-          - {type: array, minItems: 1, items: {type: number, exclusiveMinimum: 0}}
+          - {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
+          - {type: array, minItems: 1, items: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}}
         default: 0.1
       learning_rate_schedule:
         description: >-
@@ -286,18 +296,18 @@ properties:
         exclusiveMinimum: 0
         default: 0.01
         description: a component is collapsed when its weight stays below this on every test configuration
-      fig5_samples: {type: integer, minimum: 1, default: 20000}
+      fig5_samples: {type: integer, minimum: 1, maximum: 1000000, default: 20000, description: points drawn for Fig. 5}
   timing:
     type: object
     additionalProperties: false
     default: {}
     description: the timing stage (Sec. 4), the learned models against the Cosserat rod model
     properties:
-      configurations: {type: integer, minimum: 1, default: 10000, description: drawn uniformly inside the tendon limits}
-      warmup: {type: integer, minimum: 0, default: 200, description: calls per method not counted}
-      block: {type: integer, minimum: 1, default: 500, description: calls per method per round of the interleaving}
-      batch: {type: integer, minimum: 1, default: 64, description: configurations per batched call (besides all at once)}
-      batched_repeats: {type: integer, minimum: 1, default: 5, description: batched passes; the median is reported}
+      configurations: {type: integer, minimum: 1, maximum: 1000000, default: 10000, description: "drawn uniformly inside the tendon limits (each timed on every method, the Cosserat rod model's included)"}
+      warmup: {type: integer, minimum: 0, maximum: 100000, default: 200, description: calls per method not counted}
+      block: {type: integer, minimum: 1, maximum: 1000000, default: 500, description: calls per method per round of the interleaving}
+      batch: {type: integer, minimum: 1, maximum: 1000000, default: 64, description: configurations per batched call (besides all at once)}
+      batched_repeats: {type: integer, minimum: 1, maximum: 1000, default: 5, description: batched passes; the median is reported}
       path_step:
         type: number
         exclusiveMinimum: 0
@@ -306,6 +316,7 @@ properties:
       threads:
         type: [integer, "null"]
         minimum: 1
+        maximum: 1024
         default: null
         description: torch threads of the batched passes; null = the job's threads (single calls use one)
   ik:
@@ -315,17 +326,17 @@ properties:
     description: inverse kinematics by likelihood (Sec. 6, Eq. 11) over the test configurations
     properties:
       cases: {type: [integer, "null"], minimum: 1, default: null, description: test configurations to solve (null = all)}
-      points: {type: integer, minimum: 1, default: 500, description: desired points the optimiser uses (a seeded subsample)}
-      coarse_candidates: {type: integer, minimum: 1, default: 256, description: configurations of the batched sweep that seeds the starts}
-      coarse_points: {type: integer, minimum: 1, default: 100, description: desired points the sweep scores}
-      sweep_starts: {type: integer, minimum: 0, default: 1, description: SLSQP starts from the best of the sweep}
-      random_starts: {type: integer, minimum: 0, default: 1, description: SLSQP starts drawn at random (the nearest training configuration is one more)}
-      max_iterations: {type: integer, minimum: 1, default: 100, description: SLSQP iterations per start at most}
+      points: {type: integer, minimum: 1, maximum: 100000, default: 500, description: desired points the optimiser uses (a seeded subsample; each against every component at every iteration)}
+      coarse_candidates: {type: integer, minimum: 1, maximum: 100000, default: 256, description: configurations of the batched sweep that seeds the starts}
+      coarse_points: {type: integer, minimum: 1, maximum: 100000, default: 100, description: desired points the sweep scores (held for every candidate at once)}
+      sweep_starts: {type: integer, minimum: 0, maximum: 1000, default: 1, description: SLSQP starts from the best of the sweep}
+      random_starts: {type: integer, minimum: 0, maximum: 1000, default: 1, description: SLSQP starts drawn at random (the nearest training configuration is one more)}
+      max_iterations: {type: integer, minimum: 1, maximum: 100000, default: 100, description: SLSQP iterations per start at most}
       tolerance: {type: number, exclusiveMinimum: 0, default: 1.0e-6, description: SLSQP ftol, nats per point}
-      chamfer_samples: {type: integer, minimum: 1, default: 2000, description: GMM samples (and desired points) of the Chamfer distance}
-      nearest_points: {type: integer, minimum: 1, default: 256, description: points per cloud of the nearest-training baseline}
-      nearest_shortlist: {type: integer, minimum: 1, default: 32, description: training clouds compared exactly by Chamfer distance}
-      fig9_samples: {type: integer, minimum: 1, default: 4000}
+      chamfer_samples: {type: integer, minimum: 1, maximum: 1000000, default: 2000, description: GMM samples (and desired points) of the Chamfer distance}
+      nearest_points: {type: integer, minimum: 1, maximum: 100000, default: 256, description: points per cloud of the nearest-training baseline (a tree per training configuration is kept)}
+      nearest_shortlist: {type: integer, minimum: 1, maximum: 100000, default: 32, description: training clouds compared exactly by Chamfer distance}
+      fig9_samples: {type: integer, minimum: 1, maximum: 1000000, default: 4000, description: points drawn per case of Fig. 9}
   planning:
     type: object
     additionalProperties: false
@@ -369,28 +380,28 @@ properties:
         additionalProperties: false
         default: {}
         properties:
-          nodes: {type: integer, minimum: 1, default: 400}
-          neighbours: {type: integer, minimum: 1, default: 10}
+          nodes: {type: integer, minimum: 1, maximum: 100000, default: 400, description: roadmap nodes (each checked against the environment)}
+          neighbours: {type: integer, minimum: 1, maximum: 1000, default: 10, description: edges per node (each checked at every resolution step)}
           resolution: {type: number, exclusiveMinimum: 0, default: 0.002, description: m per tendon between checked configurations of an edge}
-      states: {type: integer, minimum: 2, default: 30, description: states of the discretised trajectory}
+      states: {type: integer, minimum: 2, maximum: 10000, default: 30, description: states of the discretised trajectory (each bounded and checked by Monte Carlo)}
       ball_radius: {type: number, exclusiveMinimum: 0, default: 6.0, description: whitened radius beyond which triangles are left out (its chi-square tail is added)}
       monte_carlo:
         type: object
         additionalProperties: false
         default: {}
         properties:
-          samples_per_state: {type: integer, minimum: 1, default: 20000}
+          samples_per_state: {type: integer, minimum: 1, maximum: 10000000, default: 20000, description: points drawn per state (held at once)}
           confidence: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.95}
       optimisation:
         type: object
         additionalProperties: false
         default: {}
         properties:
-          iterations: {type: integer, minimum: 0, default: 50}
-          candidates: {type: integer, minimum: 1, default: 64}
+          iterations: {type: integer, minimum: 0, maximum: 10000, default: 50, description: Bayesian optimisation steps (the Gaussian process grows by one trajectory each)}
+          candidates: {type: integer, minimum: 1, maximum: 100000, default: 64, description: trajectories scored per step}
           neighbourhood: {type: number, exclusiveMinimum: 0, default: 0.006, description: m per tendon, half-width of the candidates' box}
           xi: {type: number, minimum: 0, default: 0.01, description: margin of improvement of PI, log-bound units}
-      fig6_samples: {type: integer, minimum: 1, default: 5000}
+      fig6_samples: {type: integer, minimum: 1, maximum: 1000000, default: 5000, description: points drawn for Fig. 6}
   mlflow:
     type: object
     additionalProperties: false
@@ -411,8 +422,8 @@ properties:
         additionalProperties: false
         default: {}
         properties:
-          samples: {type: integer, minimum: 1, default: 10000}
-          warmup: {type: integer, minimum: 0, default: 200}
+          samples: {type: integer, minimum: 1, maximum: 1000000, default: 10000, description: Cosserat solves timed}
+          warmup: {type: integer, minimum: 0, maximum: 100000, default: 200}
           path_step:
             type: number
             exclusiveMinimum: 0

@@ -10,6 +10,7 @@ would not have; they are kept beside the raw directory for evaluation only).
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -190,22 +191,31 @@ class SimulationSettings:
     capture_period: float
 
 
+# configurations of the full grid (levels per tendon multiplied) at most: it is built in memory
+# before the max_total_pull filter (the paper's is 8^4 = 4096)
+MAX_GRID = 1_000_000
+
+
 def settings_from_config(section: Mapping[str, Any], rod: CosseratRod) -> SimulationSettings:
-    """Parse and check everything before any work starts: the grid is not empty, the shards
-    fit it, every camera pose is rigid and sees the robot."""
+    """Parse and check everything before any work starts: the grid is not empty and not too
+    large to build, the shards fit it, every camera pose is rigid and sees the robot (the
+    schema has checked each value's type and range)."""
     from tdcr_mdn.capture.protocol import configuration_grid
 
-    grid = configuration_grid(
-        rod.spec, section["grid"]["levels"], section["grid"]["max_total_pull"]
-    )
+    levels, m = section["grid"]["levels"], rod.spec.n_tendons
+    size = levels**m if isinstance(levels, int) else math.prod(levels)
+    if size > MAX_GRID and (isinstance(levels, int) or len(levels) == m):
+        raise TdcrError(
+            f"simulation.grid.levels: {levels} over {m} tendons makes a grid of {size:.3g} "
+            f"configurations, more than {MAX_GRID:,} (the grid is built in memory)"
+        )
+    grid = configuration_grid(rod.spec, levels, section["grid"]["max_total_pull"])
     if section["shards"] > len(grid):
         raise TdcrError(
             f"simulation.shards: {section['shards']} is more than the "
             f"{len(grid)} configurations of the grid"
         )
     model = camera_model_from_config(section["camera_model"])
-    if model.noise.min_range >= model.noise.max_range:
-        raise TdcrError("simulation.camera_model.noise: min_range must be below max_range")
     placements = camera_placements(section["cameras"])
     check_cameras_see_robot(rod, model, placements)
     if section["frames_per_capture"] / model.fps > section["capture_period"]:
