@@ -1,13 +1,20 @@
 # Shared by every stage: config validation at start-up, paths, and the robot spec.
 
+from dataclasses import fields
 from pathlib import Path
+
+import numpy as np
 
 from snakemake.exceptions import WorkflowError
 from snakemake.utils import min_version
 
 from tdcr_mdn.capture.simulate import settings_from_config
-from tdcr_mdn.mdn.sweep import components_list, expand_sweep
 from tdcr_mdn.errors import TdcrError
+from tdcr_mdn.ik import IKSettings
+from tdcr_mdn.ingest.dataset import split_configurations
+from tdcr_mdn.mdn.data import validation_split
+from tdcr_mdn.mdn.sweep import components_list, expand_sweep
+from tdcr_mdn.planning.config import check_endpoints, environment_from_config, planning_settings
 from tdcr_mdn.robot import CosseratRod, load_robot_spec
 from tdcr_mdn.schema import load_schema, typed_command_line_values, validate
 
@@ -34,16 +41,18 @@ def _validated_config():
         checked = validate(config, schema, f"config ({sources})")
         # fail now, not in the first job: the robot spec, and the simulated rig
         spec = load_robot_spec(repo_path(checked["robot"]))
+        grid = None
         if checked["raw"]["source"] == "simulate":
-            settings_from_config(checked["simulation"], CosseratRod(spec))
+            grid = settings_from_config(checked["simulation"], CosseratRod(spec)).grid
         elif not Path(checked["raw"]["source"]).is_dir():
             raise TdcrError(f"raw.source: {checked['raw']['source']} is not a directory")
     except TdcrError as error:
         raise WorkflowError(str(error)) from None
-    return checked
+    return checked, spec, grid
 
 
-config.update(_validated_config())
+checked_config, _spec, _grid = _validated_config()
+config.update(checked_config)
 ROBOT_SPEC = repo_path(config["robot"])
 # the raw directory: simulated into results/raw, or a real rig's recordings used as they are
 SIMULATE = config["raw"]["source"] == "simulate"
@@ -52,18 +61,22 @@ CAMERA_NAMES = [camera["name"] for camera in config["simulation"]["cameras"]]
 SHARDS = list(range(config["simulation"]["shards"]))
 
 
-def _recorded_shards():
+def _recorded_captures():
     from tdcr_mdn.capture.raw import read_captures_csv
 
     try:
-        captures = read_captures_csv(Path(RAW_DIR) / "captures.csv")
+        return read_captures_csv(Path(RAW_DIR) / "captures.csv")
     except TdcrError as error:
         raise WorkflowError(str(error)) from None
-    return sorted(int(s) for s in captures["shard"].unique())
 
 
-# the shards to ingest: the simulated ones, or those a recorded captures.csv names
-INGEST_SHARDS = SHARDS if SIMULATE else _recorded_shards()
+# the shards to ingest, and the configurations they hold: simulated, or a recording's
+if SIMULATE:
+    INGEST_SHARDS, N_CONFIGURATIONS = SHARDS, len(_grid)
+else:
+    _captures = _recorded_captures()
+    INGEST_SHARDS = sorted(int(s) for s in _captures["shard"].unique())
+    N_CONFIGURATIONS = _captures["config_id"].nunique()
 ENV = "../envs/tdcr-mdn.yaml"  # conda env of every rule (relative to workflow/rules/)
 
 
@@ -80,3 +93,28 @@ if PLANNING_MESH is not None:
     PLANNING_MESH = repo_path(PLANNING_MESH)
     if not Path(PLANNING_MESH).is_file():
         raise WorkflowError(f"planning.environment.mesh: {PLANNING_MESH} is not a file")
+
+
+def _check_stage_settings():
+    """What the stages after the sweep would reject, checked now with the libraries' own checks:
+    the dataset's split leaves every set non-empty, the planning environment (the mesh, or the
+    generated cavity) loads with the base in free space, start and goal lie within the tendon
+    limits, and the IK settings hold together."""
+    train_share = split_configurations(
+        np.arange(N_CONFIGURATIONS), config["ingest"]["test_fraction"], config["seed"]
+    )
+    n_train = int(np.count_nonzero(train_share == "train"))
+    for settings in SWEEP.values():
+        validation_split(n_train, settings["validation_fraction"], config["seed"])
+    planning = config["planning"]
+    environment_from_config(planning, PLANNING_MESH)
+    check_endpoints(planning, _spec.displacement_limits)
+    planning_settings(planning, config["seed"])
+    names = {f.name for f in fields(IKSettings)}
+    IKSettings(**{k: v for k, v in config["ik"].items() if k in names}, seed=config["seed"])
+
+
+try:
+    _check_stage_settings()
+except TdcrError as error:
+    raise WorkflowError(str(error)) from None

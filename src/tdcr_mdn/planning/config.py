@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
+from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.planning.environment import (
     CavitySettings,
     Environment,
@@ -25,7 +28,23 @@ def environment_from_config(section: dict[str, Any], mesh: str | None = None) ->
     return chest_cavity(CavitySettings(**cavity, base_pose=env["base_pose"]))
 
 
+def check_endpoints(section: dict[str, Any], limits: np.ndarray) -> None:
+    """TdcrError unless the section's start and goal each hold one displacement per tendon
+    within the (M, 2) limits, m (whether they are in free space needs the trained model)."""
+    for name in ("start", "goal"):
+        q = np.asarray(section[name], dtype=float)
+        if q.shape != (len(limits),):
+            raise TdcrError(f"planning.{name}: expected {len(limits)} displacements, got {q.size}")
+        outside = np.flatnonzero((q < limits[:, 0]) | (q > limits[:, 1]))
+        if outside.size:
+            i = int(outside[0])
+            raise TdcrError(
+                f"planning.{name}: d{i + 1} = {q[i]} m is outside its limits {limits[i].tolist()}"
+            )
+
+
 def planning_settings(section: dict[str, Any], seed: int) -> PlanningSettings:
+    """The stage's settings from the config's ``planning`` section."""
     return PlanningSettings(
         start=tuple(section["start"]),
         goal=tuple(section["goal"]),

@@ -6,7 +6,8 @@ A user's mesh (STL, OBJ, PLY; metres) comes with the robot's base pose in the me
 default is generated: :func:`chest_cavity`, a closed pleural-space-like volume at the scale of the
 paper's robot, standing in for the paper's CT segmentation (not public): a curved chest wall with
 rib ridges on one side, a lung surface bulging into the space on the other, the robot inserted
-through the wall at the bottom. Inside/outside needs a watertight mesh, so every mesh is checked.
+through the wall at the bottom. Inside/outside needs a watertight mesh, so every mesh is checked,
+as are its vertices (finite, and spanning a size in metres).
 """
 
 from __future__ import annotations
@@ -21,6 +22,9 @@ from scipy.spatial.transform import Rotation
 from tdcr_mdn.errors import TdcrError
 
 FREE_SPACE = ("inside", "outside")
+# the largest side of a mesh's bounding box, m: an environment for a robot of tens of centimetres
+# spans millimetres to metres; beyond these it is almost surely in other units (millimetres: 1000x)
+EXTENT_RANGE_M = (1e-3, 10.0)
 
 
 def pose_matrix(pose: dict[str, Any] | None) -> np.ndarray:
@@ -58,6 +62,19 @@ class Environment:
         self.triangles = np.ascontiguousarray(self.triangles, dtype=np.int64)
         if len(self.triangles) == 0:
             raise TdcrError(f"{self.source}: the mesh has no triangles")
+        finite = np.isfinite(self.vertices).all(axis=1)
+        if not finite.all():
+            raise TdcrError(
+                f"{self.source}: {np.count_nonzero(~finite)} vertices are not finite "
+                f"(the first is vertex {int(np.argmin(finite))})"
+            )
+        extent = float(np.ptp(self.vertices[np.unique(self.triangles)], axis=0).max())
+        low, high = EXTENT_RANGE_M
+        if not low <= extent <= high:
+            raise TdcrError(
+                f"{self.source}: the mesh spans {extent:.4g} m, outside [{low}, {high}] m: "
+                "meshes are in metres (one in millimetres spans 1000 times its size)"
+            )
         mesh = trimesh.Trimesh(self.vertices, self.triangles, process=False)
         if not mesh.is_watertight:
             open_edges = len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1))
@@ -121,19 +138,23 @@ def load_environment(
     check_base: bool = True,
 ) -> Environment:
     """A user's mesh file (STL/OBJ/PLY, m) with the robot's base pose in its frame; TdcrError
-    for a missing or unreadable file, a mesh that is not watertight, or (``check_base``) a base
-    outside free space."""
+    for a missing or unreadable file, vertices that are not finite or not in metres, a mesh that
+    is not watertight, or (``check_base``) a base outside free space."""
     import trimesh
 
     path = Path(path)
     if not path.is_file():
         raise TdcrError(f"{path}: no such mesh file")
     try:
-        mesh = trimesh.load_mesh(path, process=True)
+        mesh = trimesh.load_mesh(path, process=False)
     except Exception as error:  # trimesh raises many kinds for unreadable files
         raise TdcrError(f"{path}: not a readable mesh ({type(error).__name__}: {error})") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise TdcrError(f"{path}: not a triangle mesh")
+    # merge the corners that STL repeats per triangle (watertightness is judged on shared ones);
+    # processing drops non-finite vertices and their triangles, so it waits until they are named
+    if np.isfinite(mesh.vertices).all():
+        mesh.process()
     pose = pose_matrix(base_pose)
     inverse = np.linalg.inv(pose)
     vertices = np.asarray(mesh.vertices) @ inverse[:3, :3].T + inverse[:3, 3]
