@@ -1,11 +1,10 @@
 # Shared by every stage: config validation at start-up, paths, and the robot spec.
 
+import sys
 from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
-
-from snakemake.exceptions import WorkflowError
 from snakemake.utils import min_version
 
 from tdcr_mdn.capture.simulate import settings_from_config
@@ -21,6 +20,13 @@ from tdcr_mdn.schema import load_schema, typed_command_line_values, validate
 min_version("9.0")
 
 REPO = Path(workflow.basedir)
+
+
+def stop(message):
+    """End start-up with the one line that names the bad file, key or value (a WorkflowError
+    would add the Snakefile's stack under it)."""
+    print(message, file=sys.stderr)
+    raise SystemExit(1)
 
 
 def repo_path(path):
@@ -47,7 +53,7 @@ def _validated_config():
         elif not Path(checked["raw"]["source"]).is_dir():
             raise TdcrError(f"raw.source: {checked['raw']['source']} is not a directory")
     except TdcrError as error:
-        raise WorkflowError(str(error)) from None
+        stop(str(error))
     return checked, spec, grid
 
 
@@ -67,7 +73,7 @@ def _recorded_captures():
     try:
         return read_captures_csv(Path(RAW_DIR) / "captures.csv")
     except TdcrError as error:
-        raise WorkflowError(str(error)) from None
+        stop(str(error))
 
 
 # the shards to ingest, and the configurations they hold: simulated, or a recording's
@@ -85,14 +91,14 @@ try:
     SWEEP = expand_sweep(config["train"])
     COMPONENTS = components_list(config["train"])
 except TdcrError as error:
-    raise WorkflowError(str(error)) from None
+    stop(str(error))
 
 # the planning environment: a user's mesh file, or None for the generated chest cavity
 PLANNING_MESH = config["planning"]["environment"]["mesh"]
 if PLANNING_MESH is not None:
     PLANNING_MESH = repo_path(PLANNING_MESH)
     if not Path(PLANNING_MESH).is_file():
-        raise WorkflowError(f"planning.environment.mesh: {PLANNING_MESH} is not a file")
+        stop(f"planning.environment.mesh: {PLANNING_MESH} is not a file")
 
 
 def _check_stage_settings():
@@ -117,4 +123,4 @@ def _check_stage_settings():
 try:
     _check_stage_settings()
 except TdcrError as error:
-    raise WorkflowError(str(error)) from None
+    stop(str(error))
