@@ -15,6 +15,10 @@
 
 import os
 
+from snakemake.logging import logger
+
+from tdcr_mdn.workflow import on_error, on_start, on_success
+
 
 # the repository's default config, wherever the working directory is (--directory)
 configfile: os.path.join(workflow.basedir, "config", "config.yaml")
@@ -31,6 +35,20 @@ include: "workflow/rules/ik.smk"
 include: "workflow/rules/planning.smk"
 include: "workflow/rules/report.smk"
 include: "workflow/rules/benchmarks.smk"
+
+
+# the MLflow parent run's status: RUNNING while an invocation works, FINISHED when it succeeds,
+# FAILED when a job fails, KILLED on interrupt (tdcr_mdn.workflow)
+onstart:
+    on_start(logger.info)
+
+
+onsuccess:
+    on_success(logger.info)
+
+
+onerror:
+    on_error(logger.warning)
 
 
 # target rules only gather files: never worth a cluster job

@@ -14,7 +14,7 @@ with job_log(snakemake) as log:
     )
     run_id = tracker.start_run("reproduction", tags={"tdcr_mdn.kind": "reproduction"})
     tracker.log_params(run_id, {f"train.{k}": v for k, v in snakemake.params.train.items()})
-    log.info("tracking %s, experiment %s, parent run %s", uri, tracker.experiment_id, run_id)
+    log.info("tracking %s, experiment %s, new parent run %s", uri, tracker.experiment_id, run_id)
     write_json(
         snakemake.output.parent,
         {

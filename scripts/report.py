@@ -1,4 +1,5 @@
-"""Rule report: the self-contained HTML report, logged to the reproduction's MLflow run."""
+"""Rule report: the self-contained HTML report, logged to the reproduction's MLflow run, which
+is FINISHED then (every stage that logs to it is done)."""
 
 import json
 from pathlib import Path
@@ -52,3 +53,4 @@ with job_log(snakemake) as log:
         tracker.log_artifact(run_id, path, "figures")
     tracker.log_artifact(run_id, snakemake.output.report)
     tracker.set_tag(run_id, "report", "report.html")
+    tracker.finish(run_id)

@@ -1,4 +1,5 @@
-"""Rule select_model: the paper's choice of K, the chosen model, Fig. 4, the parent's summary."""
+"""Rule select_model: the paper's choice of K, the chosen model, Fig. 4, the parent's summary
+(the parent run stays RUNNING: later stages log to it; the report ends it)."""
 
 import json
 import os
@@ -64,4 +65,3 @@ with job_log(snakemake) as log:
     tracker.log_artifact(run_id, snakemake.output.fig4, "figures")
     tracker.log_artifact(run_id, snakemake.output.sweep, "figures")
     tracker.log_artifact(run_id, snakemake.output.selection)
-    tracker.finish(run_id)

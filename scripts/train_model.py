@@ -1,4 +1,5 @@
-"""Rule train_model: one model of the sweep, tracked as a child run of the sweep's parent."""
+"""Rule train_model: one model of the sweep, tracked as a child run of the sweep's parent
+(FINISHED when the model is saved, FAILED if the job fails, KILLED if it is interrupted)."""
 
 import json
 import os
@@ -19,19 +20,19 @@ with job_log(snakemake) as log:
     data, metadata = load_split(folder, "train")
     test, _ = load_split(folder, "test")
     tracker = Tracker(parent["tracking_uri"], parent["experiment"])
-    run_id = tracker.start_run(
+    run_id = tracker.start_child(
         f"{combo} K={k}",
         parent_run_id=parent["parent_run_id"],
         tags={"tdcr_mdn.kind": "train", "combination": combo},
     )
-    tracker.log_params(
-        run_id, {**settings.__dict__, "combination": combo, "train_configurations": len(data)}
-    )
+    with tracker.running(run_id):
+        tracker.log_params(
+            run_id, {**settings.__dict__, "combination": combo, "train_configurations": len(data)}
+        )
 
-    def on_epoch(epoch, train_nll, val_nll):
-        tracker.log_metrics(run_id, {"train_nll": train_nll, "val_nll": val_nll}, step=epoch)
+        def on_epoch(epoch, train_nll, val_nll):
+            tracker.log_metrics(run_id, {"train_nll": train_nll, "val_nll": val_nll}, step=epoch)
 
-    try:
         model = train(
             data, robot_limits(metadata), settings, on_epoch, log, threads=snakemake.threads
         )
@@ -69,7 +70,3 @@ with job_log(snakemake) as log:
                 run_id, os.path.join(os.path.dirname(snakemake.output.model), name), "model"
             )
         log.info("K=%d: test NLL %.4f nats/point, %d collapsed", k, test_nll, collapse["collapsed"])
-        tracker.finish(run_id)
-    except BaseException:
-        tracker.finish(run_id, "FAILED")
-        raise
