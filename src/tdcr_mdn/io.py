@@ -57,6 +57,20 @@ def atomic_file(path: str | Path, mode: str = "w") -> Iterator[IO]:
         raise
 
 
+def check_writable(path: str | Path) -> None:
+    """TdcrError unless an output could be created at ``path``: a temporary folder is made and
+    removed in its nearest existing ancestor (what the atomic writers will do), so a long job
+    learns before it starts, and nothing is left behind."""
+    path = Path(path).absolute()
+    ancestor = next(p for p in [path.parent, *path.parents] if p.exists())
+    try:
+        if not ancestor.is_dir():
+            raise NotADirectoryError(20, "Not a directory")
+        os.rmdir(tempfile.mkdtemp(dir=ancestor, prefix=".tdcr-mdn-probe."))
+    except OSError as error:
+        raise cannot_write(path, error) from None
+
+
 def check_replaceable(path: str | Path, names: Collection[str], what: str = "folder") -> None:
     """TdcrError unless ``path`` may be replaced by a folder of ``names``: it does not exist, or
     it is a real folder (not a link) that holds nothing but entries of those names and does
