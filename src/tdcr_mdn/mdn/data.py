@@ -7,10 +7,12 @@ A density in metres follows from one in the normalised frame by subtracting sum(
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from tdcr_mdn.capture.protocol import displacement_columns
 from tdcr_mdn.errors import TdcrError
@@ -45,12 +47,31 @@ class Normalisation:
         }
 
     @classmethod
-    def from_json(cls, data: dict) -> Normalisation:
-        return cls(
-            np.array(data["limits"], dtype=float),
-            np.array(data["centre"], dtype=float),
-            np.array(data["scale"], dtype=float),
-        )
+    def from_json(cls, data: dict, n_tendons: int, source: str) -> Normalisation:
+        """From :meth:`to_json`'s form; TdcrError naming ``source`` and the field unless limits
+        are (n_tendons, 2) with lower < upper, centre (3,) and scale (3,) > 0, all finite."""
+        fields = {}
+        for key, shape in (("limits", (n_tendons, 2)), ("centre", (3,)), ("scale", (3,))):
+            try:
+                value = np.array(data[key], dtype=float)
+            except KeyError:
+                raise TdcrError(f"{source}: normalisation.{key} is missing") from None
+            except (TypeError, ValueError):
+                raise TdcrError(
+                    f"{source}: normalisation.{key} is not an array of numbers"
+                ) from None
+            if value.shape != shape:
+                raise TdcrError(
+                    f"{source}: normalisation.{key} has shape {value.shape}, expected {shape}"
+                )
+            if not np.isfinite(value).all():
+                raise TdcrError(f"{source}: normalisation.{key} holds non-finite numbers")
+            fields[key] = value
+        if np.any(fields["limits"][:, 0] >= fields["limits"][:, 1]):
+            raise TdcrError(f"{source}: normalisation.limits: each lower must be below its upper")
+        if np.any(fields["scale"] <= 0):
+            raise TdcrError(f"{source}: normalisation.scale must be > 0")
+        return cls(fields["limits"], fields["centre"], fields["scale"])
 
 
 @dataclass
@@ -87,12 +108,64 @@ class ConfigurationPoints:
         return self.points[self.start[rows][:, None] + offsets]
 
 
+def _read(folder: Path) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
+    """read_dataset's three parts; every way a file can be unreadable as TdcrError."""
+    import pyarrow
+
+    try:
+        configurations, points, metadata = read_dataset(folder)
+    except TdcrError:
+        raise
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:  # dataset.json is read first
+        raise TdcrError(f"{folder / 'dataset.json'}: not JSON ({error})") from None
+    except (ValueError, OSError, pyarrow.ArrowException) as error:  # a corrupt or foreign file
+        # pyarrow does not always say which file: the first that fails on its own is the one
+        where = folder
+        for name in ("configurations.parquet", "points.parquet"):
+            try:
+                pd.read_parquet(folder / name)
+            except (ValueError, OSError, pyarrow.ArrowException):
+                where = folder / name
+                break
+        text = " ".join(str(error).split())[:200]
+        raise TdcrError(f"{where}: unreadable ({text})") from None
+    if not isinstance(metadata, dict):
+        raise TdcrError(f"{folder / 'dataset.json'}: expected a JSON object")
+    return configurations, points, metadata
+
+
+def _finite_column(table: pd.DataFrame, column: str, dtype: type, source: Path) -> np.ndarray:
+    """A column as numbers, or TdcrError naming the file, column and first bad row."""
+    try:
+        values = table[column].to_numpy(dtype=dtype)
+    except (TypeError, ValueError):
+        raise TdcrError(f"{source}: column {column} is not numeric") from None
+    bad = ~np.isfinite(values)
+    if bad.any():
+        row = int(np.argmax(bad))
+        raise TdcrError(
+            f"{source}: column {column}, row {row}: {values[row]} is not a finite number "
+            f"({int(bad.sum())} of {len(values)} rows are not)"
+        )
+    return values
+
+
+def _integer_column(table: pd.DataFrame, column: str, source: Path) -> np.ndarray:
+    values = table[column].to_numpy()
+    if not np.issubdtype(values.dtype, np.integer):
+        raise TdcrError(f"{source}: column {column} is {values.dtype}, not integer")
+    return values.astype(np.int64)
+
+
 def load_split(folder: str | Path, split: str | None) -> tuple[ConfigurationPoints, dict]:
     """The configurations of one split ("train" / "test", None for all) with their points, and
-    the dataset's metadata. TdcrError for an empty or mis-shaped dataset."""
-    configurations, points, metadata = read_dataset(folder)
+    the dataset's metadata. TdcrError naming the file (and column and row) for an unreadable,
+    empty or mis-shaped dataset, a repeated config_id, or a number that is not finite."""
+    folder = Path(folder)
+    configurations, points, metadata = _read(folder)
     n = metadata.get("n_tendons")
-    columns = displacement_columns(int(n)) if isinstance(n, int) and n > 0 else []
+    valid_n = isinstance(n, int) and not isinstance(n, bool) and n > 0
+    columns = displacement_columns(n) if valid_n else []
     missing = [c for c in ["config_id", "split", *columns] if c not in configurations]
     if not columns or missing:
         raise TdcrError(
@@ -102,22 +175,33 @@ def load_split(folder: str | Path, split: str | None) -> tuple[ConfigurationPoin
     missing = [c for c in ("config_id", "capture_id", "x", "y", "z") if c not in points]
     if missing:
         raise TdcrError(f"{folder}: points.parquet lacks columns {missing}")
-    if split is not None:
-        configurations = configurations[configurations["split"] == split]
-    if configurations.empty:
-        raise TdcrError(f"{folder}: no configuration in split {split!r}")
-    points = points[points["config_id"].isin(configurations["config_id"])]
-    if points.empty:
-        raise TdcrError(f"{folder}: the {split or 'whole'} split has no points")
-    points = points.sort_values("config_id", kind="stable")
-    ids, start, count = np.unique(
-        points["config_id"].to_numpy(), return_index=True, return_counts=True
+    # every row is checked, whichever split is asked for: a NaN is a broken dataset
+    config_file, points_file = folder / "configurations.parquet", folder / "points.parquet"
+    displacements = np.stack(
+        [_finite_column(configurations, c, np.float64, config_file) for c in columns], axis=1
     )
-    by_id = configurations.set_index("config_id").loc[ids]
+    xyz = np.stack([_finite_column(points, c, np.float32, points_file) for c in "xyz"], axis=1)
+    config_ids = _integer_column(configurations, "config_id", config_file)
+    repeated = pd.Series(config_ids).duplicated().to_numpy()
+    if repeated.any():
+        row = int(np.argmax(repeated))
+        raise TdcrError(f"{config_file}: row {row}: config_id {config_ids[row]} is repeated")
+    point_ids = _integer_column(points, "config_id", points_file)
+    chosen = np.ones(len(configurations), bool)
+    if split is not None:
+        chosen = (configurations["split"] == split).to_numpy()
+    if not chosen.any():
+        raise TdcrError(f"{folder}: no configuration in split {split!r}")
+    keep = np.isin(point_ids, config_ids[chosen])
+    if not keep.any():
+        raise TdcrError(f"{folder}: the {split or 'whole'} split has no points")
+    order = np.flatnonzero(keep)[np.argsort(point_ids[keep], kind="stable")]
+    ids, start, count = np.unique(point_ids[order], return_index=True, return_counts=True)
+    row_of = pd.Series(np.arange(len(config_ids)), index=config_ids)
     data = ConfigurationPoints(
         config_ids=ids,
-        displacements=by_id[columns].to_numpy(dtype=np.float64),
-        points=points[["x", "y", "z"]].to_numpy(dtype=np.float32),
+        displacements=displacements[row_of.loc[ids].to_numpy()],
+        points=np.ascontiguousarray(xyz[order]),
         start=start.astype(np.int64),
         count=count.astype(np.int64),
     )

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -32,9 +32,24 @@ from tdcr_mdn.mdn.data import (
     validation_split,
 )
 from tdcr_mdn.mdn.model import MixtureDensityNetwork, covariances, mixture_log_density
+from tdcr_mdn.robot.cosserat import check_within
 
 LEARNING_RATE_SCHEDULES = ("cosine", "constant")
 FINAL_LEARNING_RATE_FRACTION = 0.01  # where the cosine ends, relative to learning_rate
+# Bounds of the settings: memory and time grow with each; far beyond any useful value, they stop
+# a typo from asking for gigabytes or days.
+INTEGER_BOUNDS = {
+    "components": (1, 100),
+    "hidden": (1, 4096),
+    "depth": (1, 32),
+    "points_per_configuration": (1, 100_000),
+    "batch_configurations": (1, 100_000),
+    "epochs": (1, 100_000),
+    "patience": (1, 100_000),
+    "seed": (0, 2**63 - 1),  # numpy's seeds are non-negative
+}
+MAX_LEARNING_RATE = 1.0  # Adam's steps are about this size in the normalised frame
+MAX_STEP_ELEMENTS = 2**24  # points x configurations x components of one step: about 1 GB
 
 
 def learning_rate_factor(schedule: str, step: int, total_steps: int) -> float:
@@ -67,22 +82,35 @@ class TrainSettings:
     seed: int = 0
 
     def __post_init__(self):
-        if self.components < 1:
-            raise TdcrError(f"components: {self.components} must be >= 1")
+        for name, (low, high) in INTEGER_BOUNDS.items():
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | np.integer):
+                raise TdcrError(f"{name}: {value!r} is not an integer")
+            if value < low:
+                raise TdcrError(f"{name}: {value} must be >= {low}")
+            if value > high:
+                raise TdcrError(f"{name}: {value} must be <= {high}")
+        for name, low, high, closed in (
+            ("learning_rate", 0.0, MAX_LEARNING_RATE, True),
+            ("validation_fraction", 0.0, 1.0, False),
+        ):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float | np.floating):
+                raise TdcrError(f"{name}: {value!r} is not a number")
+            if not (low < value < high or (closed and value == high)):
+                bracket = "]" if closed else ")"
+                raise TdcrError(f"{name}: {value} is not in ({low:g}, {high:g}{bracket}")
         if self.learning_rate_schedule not in LEARNING_RATE_SCHEDULES:
             raise TdcrError(
                 f"learning_rate_schedule: {self.learning_rate_schedule!r} is not one of "
                 f"{', '.join(LEARNING_RATE_SCHEDULES)}"
             )
-        for name in (
-            "hidden",
-            "depth",
-            "points_per_configuration",
-            "batch_configurations",
-            "epochs",
-        ):
-            if getattr(self, name) < 1:
-                raise TdcrError(f"{name}: {getattr(self, name)} must be >= 1")
+        step = self.points_per_configuration * self.batch_configurations * self.components
+        if step > MAX_STEP_ELEMENTS:
+            raise TdcrError(
+                f"points_per_configuration x batch_configurations x components = {step} is over "
+                f"{MAX_STEP_ELEMENTS} (each step's tensors grow with it, about 60 bytes each)"
+            )
 
 
 @dataclass
@@ -93,16 +121,31 @@ class TrainedModel:
     normalisation: Normalisation
     settings: TrainSettings
     history: dict[str, Any]
+    source: str = "the model"  # its model.json, in messages
 
     @property
     def n_tendons(self) -> int:
         return self.normalisation.limits.shape[0]
 
+    def _check_count(self, count: int) -> None:
+        if count != self.n_tendons:
+            raise TdcrError(f"the model takes {self.n_tendons} displacements, got {count}")
+
     def _inputs(self, displacements: np.ndarray) -> torch.Tensor:
         d = np.atleast_2d(np.asarray(displacements, dtype=np.float64))
-        if d.shape[1] != self.n_tendons:
-            raise TdcrError(f"the model takes {self.n_tendons} displacements, got {d.shape[1]}")
+        self._check_count(d.shape[1])
         return torch.as_tensor(self.normalisation.inputs(d), dtype=torch.float32)
+
+    def check_displacements(self, displacements: Sequence[float] | np.ndarray) -> np.ndarray:
+        """(M,) displacements, m, finite and within the limits the model was trained for (its
+        normalisation.limits, the robot's), or TdcrError naming the first that is not: the
+        network only interpolates."""
+        d = np.asarray(displacements, dtype=np.float64).reshape(-1)
+        self._check_count(d.size)
+        lower, upper = self.normalisation.limits[:, 0], self.normalisation.limits[:, 1]
+        return check_within(
+            d, "displacements", lower, upper, "m", self.source, "normalisation.limits[{i}]"
+        )
 
     @torch.no_grad()
     def gmm(self, displacements: np.ndarray) -> dict[str, np.ndarray]:
@@ -251,6 +294,10 @@ def train(
         history["epoch_seconds"].append(time.perf_counter() - started)
         if on_epoch is not None:
             on_epoch(epoch, train_nll, val)
+        if not np.isfinite(train_nll):
+            # the weights are no longer finite: no later epoch can recover
+            log.warning("epoch %d: the training NLL is not finite; stopping", epoch)
+            break
         if val < best[0]:
             best = (val, epoch, {k: v.clone() for k, v in network.state_dict().items()})
         if epoch % 10 == 0 or epoch == settings.epochs - 1:
@@ -268,6 +315,11 @@ def train(
                 "early stop at epoch %d: no validation gain for %d epochs", epoch, settings.patience
             )
             break
+    if best[2] is None:
+        raise TdcrError(
+            f"training diverged: no epoch gave a finite validation NLL "
+            f"(learning_rate {settings.learning_rate} too large?)"
+        )
     network.load_state_dict(best[2])
     history.update(
         best_epoch=best[1],
@@ -298,8 +350,12 @@ def weight_statistics(
     }
 
 
+MODEL_FILES = ("model.json", "model.pt")
+
+
 def save_model(model: TrainedModel, folder: str | Path) -> None:
-    """Write the model folder atomically (weights + model.json)."""
+    """Write the model folder atomically (weights + model.json). An existing folder is
+    replaced only when it is an earlier model folder (nothing but MODEL_FILES in it)."""
     meta = {
         "format": "tdcr-mdn model 1",
         "n_tendons": model.n_tendons,
@@ -310,29 +366,83 @@ def save_model(model: TrainedModel, folder: str | Path) -> None:
         "history": model.history,
         "units": {"displacements": "m", "points": "m", "nll": "nats per point"},
     }
-    with atomic_folder(folder) as staging:
+    with atomic_folder(folder, MODEL_FILES) as staging:
         torch.save(model.network.state_dict(), staging / "model.pt")
         (staging / "model.json").write_text(json.dumps(meta, indent=1) + "\n")
 
 
-def load_model(folder: str | Path) -> TrainedModel:
-    """Load a model folder written by :func:`save_model`."""
-    folder = Path(folder)
-    if not (folder / "model.json").is_file() or not (folder / "model.pt").is_file():
-        raise TdcrError(f"{folder}: not a model folder (model.json and model.pt expected)")
-    meta = json.loads((folder / "model.json").read_text())
+def _one_line(error: BaseException) -> str:
+    """An exception's first sentence as one short line (torch's messages span paragraphs)."""
+    text = " ".join(str(error).split())
+    text = text.split(". ")[0].split(": copying a param")[0]
+    text = text.removeprefix("Error(s) in loading state_dict for MixtureDensityNetwork: ")
+    text = text or type(error).__name__
+    return text if len(text) <= 160 else text[:157] + "..."
+
+
+def _read_meta(source: Path) -> dict[str, Any]:
+    try:
+        meta = json.loads(source.read_text())
+    except (OSError, ValueError) as error:  # ValueError: not JSON, or not UTF-8
+        raise TdcrError(f"{source}: not readable as JSON ({_one_line(error)})") from None
+    if not isinstance(meta, dict):
+        raise TdcrError(f"{source}: expected a JSON object")
     if meta.get("format") != "tdcr-mdn model 1":
-        raise TdcrError(f"{folder}/model.json: unknown format {meta.get('format')!r}")
-    # folders written before the schedule was a setting were trained at a constant step size
-    settings = TrainSettings(**{"learning_rate_schedule": "constant", **meta["settings"]})
+        raise TdcrError(f"{source}: unknown format {meta.get('format')!r}")
+    missing = [k for k in ("n_tendons", "settings", "normalisation") if k not in meta]
+    if missing:
+        raise TdcrError(f"{source}: missing {', '.join(missing)}")
+    for key, kind in (("settings", dict), ("normalisation", dict), ("history", dict)):
+        if not isinstance(meta.get(key, {}), kind):
+            raise TdcrError(f"{source}: {key} is not an object")
+    n = meta["n_tendons"]
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 64:
+        raise TdcrError(f"{source}: n_tendons: {n!r} is not a tendon count (1..64)")
+    return meta
+
+
+def load_model(folder: str | Path) -> TrainedModel:
+    """Load a model folder written by :func:`save_model`. TdcrError naming the file and field
+    for a folder that is not one, a broken or inconsistent model.json, or weights that are
+    unreadable, do not match model.json or are not finite."""
+    folder = Path(folder)
+    source, weights = folder / "model.json", folder / "model.pt"
+    if not source.is_file() or not weights.is_file():
+        raise TdcrError(f"{folder}: not a model folder (model.json and model.pt expected)")
+    meta = _read_meta(source)
+    unknown = sorted(set(meta["settings"]) - set(TrainSettings.__dataclass_fields__))
+    if unknown:
+        raise TdcrError(f"{source}: settings: unknown keys {', '.join(unknown)}")
+    try:
+        # folders written before the schedule was a setting were trained at a constant step
+        settings = TrainSettings(**{"learning_rate_schedule": "constant", **meta["settings"]})
+    except TdcrError as error:
+        raise TdcrError(f"{source}: settings.{error}") from None
+    if meta.get("components", settings.components) != settings.components:
+        raise TdcrError(
+            f"{source}: components {meta['components']!r} but settings.components "
+            f"{settings.components}"
+        )
+    normalisation = Normalisation.from_json(meta["normalisation"], meta["n_tendons"], str(source))
     network = MixtureDensityNetwork(
         meta["n_tendons"], settings.components, settings.hidden, settings.depth
     )
-    network.load_state_dict(torch.load(folder / "model.pt", weights_only=True))
+    try:
+        state = torch.load(weights, weights_only=True)
+    except Exception as error:  # torch raises many kinds for a truncated or foreign file
+        raise TdcrError(f"{weights}: not a model's weights ({_one_line(error)})") from None
+    try:
+        network.load_state_dict(state)
+    except (RuntimeError, TypeError, ValueError, AttributeError) as error:
+        raise TdcrError(
+            f"{weights}: does not match {source} (n_tendons {meta['n_tendons']}, components "
+            f"{settings.components}, hidden {settings.hidden}, depth {settings.depth}): "
+            f"{_one_line(error)}"
+        ) from None
+    if not all(torch.isfinite(p).all() for p in network.parameters()):
+        raise TdcrError(f"{weights}: holds weights that are not finite")
     network.eval()
-    return TrainedModel(
-        network, Normalisation.from_json(meta["normalisation"]), settings, meta.get("history", {})
-    )
+    return TrainedModel(network, normalisation, settings, meta.get("history", {}), str(source))
 
 
 def check_tendons(model: TrainedModel, n_tendons: int, source: str) -> None:
