@@ -34,6 +34,11 @@ from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.planning.environment import Environment
 
 DEFAULT_RADIUS = 6.0
+# Monte Carlo draws this many points at a time (about 200 bytes each while tested), and at most
+# MAX_MONTE_CARLO_SAMPLES in all: its 95% interval is then +-1e-4 wide at worst, and the ray
+# casting takes minutes (1.1 s per million points on a 2-core machine, a small mesh).
+MONTE_CARLO_CHUNK = 2**18
+MAX_MONTE_CARLO_SAMPLES = 10**8
 
 
 @njit(cache=True, inline="always")
@@ -169,6 +174,8 @@ def read_gmm_json(path: str | Path) -> GaussianMixture:
         data = json.loads(path.read_text())
     except FileNotFoundError:
         raise TdcrError(f"{path}: no such file") from None
+    except OSError as error:  # a folder, no permission
+        raise TdcrError(f"{path}: cannot read ({error.strerror or error})") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
         raise TdcrError(f"{path}: not JSON ({error})") from None
     if not isinstance(data, dict):
@@ -268,8 +275,18 @@ def monte_carlo_state(
     rng: np.random.Generator,
     alpha: float = 0.05,
 ) -> MonteCarlo:
-    """The share of points drawn from the mixture that are not in free space."""
-    outside = int((~environment.in_free_space(gmm.sample(samples, rng))).sum())
+    """The share of points drawn from the mixture that are not in free space; drawn and tested
+    MONTE_CARLO_CHUNK at a time, so memory stays bounded whatever ``samples`` is (1 to
+    MAX_MONTE_CARLO_SAMPLES)."""
+    if isinstance(samples, bool) or not 1 <= samples <= MAX_MONTE_CARLO_SAMPLES:
+        raise TdcrError(
+            f"Monte Carlo samples: {samples} is not in [1, {MAX_MONTE_CARLO_SAMPLES:.0e}] "
+            "(1e8 give an interval +-1e-4 wide, in minutes)"
+        )
+    outside = 0
+    for first in range(0, samples, MONTE_CARLO_CHUNK):
+        points = gmm.sample(min(MONTE_CARLO_CHUNK, samples - first), rng)
+        outside += int((~environment.in_free_space(points)).sum())
     low, high = clopper_pearson(outside, samples, alpha)
     return MonteCarlo(outside / samples, low, high, samples)
 
