@@ -108,7 +108,7 @@ def read_cloud(path: str | Path) -> np.ndarray:
     empty or non-finite cloud."""
     path = Path(path)
     if not path.is_file():
-        raise TdcrError(f"{path}: no such file")
+        raise TdcrError(f"{path}: {'not a file' if path.exists() else 'no such file'}")
     if path.suffix.lower() == ".npy":
         try:
             points = np.load(path, allow_pickle=False)
