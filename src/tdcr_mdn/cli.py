@@ -1,13 +1,14 @@
 """The ``tdcr-mdn`` command line: one entry point, one subcommand per capability.
 
-Errors a user can cause print one line, ``tdcr-mdn: error: ...``, and exit with status 2;
-results go to stdout as JSON.
+Errors a user can cause print one line, ``tdcr-mdn: error: ...``, and exit with status 2, with
+nothing on stdout and no partial file; results go to stdout as JSON, never with NaN or infinity.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 
@@ -16,6 +17,59 @@ from tdcr_mdn.errors import TdcrError
 # Options whose value is a comma-separated list that may start with a minus sign: argparse
 # would take "-0.01,0.02" for an option, so such values are joined as "--opt=value" first.
 _LIST_OPTIONS = ("--tensions", "--displacements", "--gravity", "--tip-force", "--tip-moment")
+
+
+MAX_SEED = 2**63 - 1  # numpy's seeds are non-negative; torch's fit in 64 bits
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the command's error contract: one line, ``tdcr-mdn: error: ...``, exit 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"tdcr-mdn: error: {message} (see {self.prog} --help)\n")
+
+
+def _integer(low: int, high: int | None = None, why: str = ""):
+    """An argparse type: an integer in [low, high] (also written like 1e5; no upper bound when
+    high is None); ``why`` is said when a value is above high."""
+
+    def parse(text: str) -> int:
+        try:
+            value = float(text)
+            if not value.is_integer():
+                raise ValueError
+            value = int(value) if abs(value) < 2**53 else int(text)
+        except (ValueError, OverflowError):
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"{value} is below the minimum of {low}")
+        if high is not None and value > high:
+            raise argparse.ArgumentTypeError(
+                f"{value} is above the maximum of {high:g}{f' ({why})' if why else ''}"
+            )
+        return value
+
+    return parse
+
+
+def _positive_number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a positive finite number")
+    return value
+
+
+def _print_json(data: object, compact: bool = False) -> None:
+    """Print data as JSON on stdout, whole or not at all: TdcrError when it holds a number
+    that is not finite."""
+    try:
+        text = json.dumps(data, indent=None if compact else 1, allow_nan=False)
+    except ValueError:
+        raise TdcrError("the result holds a number that is not finite; nothing printed") from None
+    sys.stdout.write(text + "\n")
 
 
 def _number_list(text: str) -> list[float]:
@@ -53,8 +107,7 @@ def _robot_shape(args: argparse.Namespace) -> int:
         shape = rod.solve_tensions(args.tensions, **loads)
     else:
         shape = rod.solve_displacements(args.displacements, **loads)
-    json.dump(shape.to_json(), sys.stdout, indent=None if args.compact else 1)
-    sys.stdout.write("\n")
+    _print_json(shape.to_json(), args.compact)
     return 0
 
 
@@ -67,6 +120,21 @@ def _bag_to_points(args: argparse.Namespace) -> int:
     json.dump({**summary, "out": args.out}, sys.stdout, indent=1)
     sys.stdout.write("\n")
     return 0
+
+
+def _check_model_out(out: str, dataset: str) -> None:
+    """TdcrError unless ``out`` may become a model folder: not the dataset, nor holding it or
+    inside it, and new, empty or an earlier model folder, where an output can be written."""
+    from tdcr_mdn.io import check_replaceable, check_writable
+    from tdcr_mdn.mdn.train import MODEL_FILES
+
+    target, data = os.path.realpath(out), os.path.realpath(dataset)
+    if target == data or data.startswith(target + os.sep):
+        raise TdcrError(f"--out {out}: holds the dataset {dataset}; give another folder")
+    if target.startswith(data + os.sep):
+        raise TdcrError(f"--out {out}: is inside the dataset {dataset}; give another folder")
+    check_replaceable(out, MODEL_FILES, "model folder")
+    check_writable(out)
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -88,21 +156,19 @@ def _train(args: argparse.Namespace) -> int:
         if v is not None
     }
     settings = TrainSettings(components=args.components, seed=args.seed, **overrides)
+    _check_model_out(args.out, args.dataset)  # before the training, which may take long
     data, metadata = load_split(args.dataset, "train")
     model = train(data, robot_limits(metadata), settings, threads=args.threads)
     save_model(model, args.out)
-    json.dump(
+    _print_json(
         {
             "model": args.out,
             "components": settings.components,
             "best_val_nll": model.history["best_val_nll"],
             "best_epoch": model.history["best_epoch"],
             "train_seconds": model.history["train_seconds"],
-        },
-        sys.stdout,
-        indent=1,
+        }
     )
-    sys.stdout.write("\n")
     return 0
 
 
@@ -114,35 +180,30 @@ def _evaluate(args: argparse.Namespace) -> int:
     data, metadata = load_split(args.dataset, args.split)
     check_tendons(model, metadata["n_tendons"], f"{args.dataset}/dataset.json")
     nll, points = dataset_nll(model, data)
-    json.dump(
+    _print_json(
         {
             "nll": nll,
             "points": points,
             "configurations": len(data),
             "split": args.split,
             "units": "nats per point, metres",
-        },
-        sys.stdout,
-        indent=1,
+        }
     )
-    sys.stdout.write("\n")
     return 0
 
 
 def _gmm(args: argparse.Namespace) -> int:
     from tdcr_mdn.mdn.train import load_model
 
-    g = load_model(args.model).gmm([args.displacements])
-    json.dump(
+    model = load_model(args.model)
+    g = model.gmm([model.check_displacements(args.displacements)])
+    _print_json(
         {
             "weights": g["weights"][0].tolist(),
             "means": g["means"][0].tolist(),
             "covariances": g["covariances"][0].tolist(),
-        },
-        sys.stdout,
-        indent=1,
+        }
     )
-    sys.stdout.write("\n")
     return 0
 
 
@@ -156,8 +217,7 @@ def _ik(args: argparse.Namespace) -> int:
     model = load_model(args.model)
     solver = LikelihoodIK(model, IKSettings(seed=args.seed))
     solution = solver.solve(points, rng=np.random.default_rng(args.seed))
-    json.dump(solution.to_json(), sys.stdout, indent=1)
-    sys.stdout.write("\n")
+    _print_json(solution.to_json())
     return 0
 
 
@@ -176,13 +236,12 @@ def _collision_probability(args: argparse.Namespace) -> int:
         mc = monte_carlo_state(gmm, environment, args.samples, rng)
         answer["monte_carlo"] = mc.estimate
         answer["monte_carlo_interval"] = [mc.low, mc.high]
-    json.dump(answer, sys.stdout, indent=1)
-    sys.stdout.write("\n")
+    _print_json(answer)
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="tdcr-mdn",
         description="Uncertainty-aware kinematics of tendon-driven continuum robots.",
     )
@@ -250,18 +309,30 @@ def build_parser() -> argparse.ArgumentParser:
         "processed format (docs/dataset.md); writes a model folder.",
     )
     tr.add_argument("--dataset", required=True, metavar="DIR")
+    # the hyperparameters' bounds are TrainSettings' (one place, the pipeline's too)
     tr.add_argument("--components", required=True, type=int, metavar="K")
-    tr.add_argument("--out", required=True, metavar="MODEL_DIR")
+    tr.add_argument(
+        "--out",
+        required=True,
+        metavar="MODEL_DIR",
+        help="a new or empty folder, or an earlier model folder (replaced)",
+    )
     tr.add_argument("--epochs", type=int)
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--hidden", type=int)
     tr.add_argument("--depth", type=int)
-    tr.add_argument("--learning-rate", type=float)
+    tr.add_argument("--learning-rate", type=float, help="Adam's step size, in (0, 1]")
     tr.add_argument("--learning-rate-schedule", choices=["cosine", "constant"])
     tr.add_argument("--patience", type=int)
     tr.add_argument("--points-per-configuration", type=int)
     tr.add_argument("--batch-configurations", type=int)
-    tr.add_argument("--threads", type=int, default=1)
+    cores = os.cpu_count() or 1
+    tr.add_argument(
+        "--threads",
+        type=_integer(1, cores, "the machine's cores"),
+        default=1,
+        help=f"torch's threads, 1 to {cores}",
+    )
     tr.set_defaults(handler=_train)
 
     ev = commands.add_parser("evaluate", help="mean NLL per point of a model on a dataset (JSON)")
@@ -289,7 +360,12 @@ def build_parser() -> argparse.ArgumentParser:
     ik.add_argument(
         "--points", required=True, metavar="CLOUD.ply", help="desired cloud (.ply/.pcd/.xyz/.npy)"
     )
-    ik.add_argument("--seed", type=int, default=0, help="seed of the starts and subsampling")
+    ik.add_argument(
+        "--seed",
+        type=_integer(0, MAX_SEED),
+        default=0,
+        help="seed of the starts and subsampling",
+    )
     ik.set_defaults(handler=_ik)
 
     cp = commands.add_parser(
@@ -311,10 +387,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="free space inside the mesh (a cavity) or outside it (obstacles); default inside",
     )
     cp.add_argument(
-        "--samples", type=int, default=100_000, help="Monte Carlo samples (0: none; default 1e5)"
+        "--samples",
+        type=_integer(0),  # the upper bound is monte_carlo_state's
+        default=100_000,
+        help="Monte Carlo samples (0: none; default 1e5, at most 1e8)",
     )
-    cp.add_argument("--ball-radius", type=float, default=6.0, help=argparse.SUPPRESS)
-    cp.add_argument("--seed", type=int, default=0)
+    cp.add_argument("--ball-radius", type=_positive_number, default=6.0, help=argparse.SUPPRESS)
+    cp.add_argument("--seed", type=_integer(0, MAX_SEED), default=0)
     cp.set_defaults(handler=_collision_probability)
     return parser
 
@@ -329,6 +408,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:  # e.g. piped into `head`: not an error of ours
         sys.stderr.close()
         return 0
+    except OSError as error:  # an input the system refuses to read (permissions, a folder)
+        if error.errno is None:
+            raise
+        where = f"{error.filename}: " if error.filename else ""
+        parser.exit(2, f"tdcr-mdn: error: {where}{error.strerror}\n")
     return 2
 
 
