@@ -48,8 +48,10 @@ INTEGER_BOUNDS = {
     "patience": (1, 100_000),
     "seed": (0, 2**63 - 1),  # numpy's seeds are non-negative
 }
-MAX_LEARNING_RATE = 1.0  # Adam's steps are about this size in the normalised frame
-MAX_STEP_ELEMENTS = 2**24  # points x configurations x components of one step: about 1 GB
+MAX_LEARNING_RATE = 1.0  # Adam moves each weight by about this much per step: far too much
+# points x configurations x components of one step: its forward and backward pass take about
+# 160 bytes each (measured), so 1.3 GB at this bound; the paper's settings use 82k
+MAX_STEP_ELEMENTS = 2**23
 
 
 def learning_rate_factor(schedule: str, step: int, total_steps: int) -> float:
@@ -109,7 +111,7 @@ class TrainSettings:
         if step > MAX_STEP_ELEMENTS:
             raise TdcrError(
                 f"points_per_configuration x batch_configurations x components = {step} is over "
-                f"{MAX_STEP_ELEMENTS} (each step's tensors grow with it, about 60 bytes each)"
+                f"{MAX_STEP_ELEMENTS} (a step takes about 160 bytes for each)"
             )
 
 
