@@ -115,6 +115,15 @@ def _bag_to_points(args: argparse.Namespace) -> int:
     from tdcr_mdn.ingest.pointcloud import bag_to_points
     from tdcr_mdn.io import write_ply
 
+    # Refused before reading: the PLY would replace the recording, or fail after the read.
+    if os.path.isdir(args.out):
+        raise TdcrError(f"{args.out}: is a folder; OUT.ply must be a file's path")
+    if (
+        os.path.exists(args.out)
+        and os.path.exists(args.bag)
+        and os.path.samefile(args.bag, args.out)
+    ):
+        raise TdcrError(f"{args.out}: is the input recording {args.bag}; give another OUT.ply")
     points, summary = bag_to_points(args.bag, args.frame)
     write_ply(args.out, points)
     json.dump({**summary, "out": args.out}, sys.stdout, indent=1)
