@@ -1,10 +1,12 @@
 """Record a RealSense .bag with librealsense's OWN recorder (pyrealsense2 2.57.x, the last
-version that records ROS1 .bag) from an ``rs.software_device``, for tests/test_bag_librealsense.py.
+version that records ROS1 .bag) from an ``rs.software_device``, for tests/test_bag_librealsense.py;
+or a ROS2 .db3 with the pinned pyrealsense2 (2.59 records only .db3), for tests/test_recordings.py.
 
-Run it as a script with pyrealsense2 2.57 first on PYTHONPATH (the pinned 2.59 records only
-ROS2 .db3, and two versions cannot share one process)::
+Run it as a script with pyrealsense2 2.57 first on PYTHONPATH for a .bag (two versions cannot
+share one process), or as is for a .db3::
 
     PYTHONPATH=DIR python tests/librealsense_recorder.py out.bag --frames 5 --color
+    python tests/librealsense_recorder.py out.db3 --frames 5
 
 It writes N deterministic depth images (Z16, from --seed) and, with --color, as many RGB8
 images, then plays the bag back with the same librealsense (sensor level, depth only, not real
@@ -99,8 +101,11 @@ def main() -> None:
     from importlib.metadata import version as dist_version
 
     version = version or dist_version("pyrealsense2")
-    if not version.startswith("2.57."):
-        sys.exit(f"needs pyrealsense2 2.57.x first on PYTHONPATH, got {version} ({rs.__file__})")
+    # The recorder's format follows the version: 2.57 writes ROS1 .bag, 2.58 and later .db3.
+    db3 = args.bag.suffix == ".db3"
+    if version.startswith("2.57.") == db3:
+        needs = "2.58 or later (the pinned one)" if db3 else "2.57.x first on PYTHONPATH"
+        sys.exit(f"{args.bag.suffix} needs pyrealsense2 {needs}, got {version} ({rs.__file__})")
 
     w, h, n = args.width, args.height, args.frames
     intr = rs.intrinsics()

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import bz2
 import mmap
+import os
 import re
 import sqlite3
 import struct
@@ -87,8 +88,9 @@ def check_recording(path: str | Path) -> RecordingIndex:
     try:
         with open(path, "rb") as handle:
             head = handle.read(len(_SQLITE_MAGIC))
-            if head.startswith(_ROSBAG_MAGIC):
-                return _RosBag(path, handle).check()
+        if head.startswith(_ROSBAG_MAGIC):
+            with _RosBag(path) as bag:
+                return bag.check()
     except OSError as error:
         raise TdcrError(f"{path}: cannot read the recording ({error.strerror})") from None
     if head == _SQLITE_MAGIC:
@@ -108,8 +110,8 @@ def locate_fault(path: str | Path) -> str | None:
     if index.kind != "ROS bag":
         return None  # quick_check is SQLite's own thorough check of the container
     try:
-        with open(path, "rb") as handle:
-            _RosBag(path, handle).read_chunks(None)
+        with _RosBag(path) as bag:
+            bag.read_chunks(None)
     except TdcrError as error:
         return str(error).removeprefix(f"{path}: ")
     return None
@@ -123,8 +125,8 @@ def expected_depth_frames(path: str | Path, stream_index: int = 0) -> list[Expec
     if topic is None:
         return []
     if index.kind == "ROS bag":
-        with open(path, "rb") as handle:
-            return _RosBag(path, handle).read_chunks(topic)
+        with _RosBag(path) as bag:
+            return bag.read_chunks(topic)
     return _sqlite_depth_frames(path, topic)
 
 
@@ -168,10 +170,17 @@ class _RosBag:
 
     KIND = "ROS bag"
 
-    def __init__(self, path: Path, handle) -> None:
+    def __init__(self, path: Path) -> None:
         self.path = path
-        self.size = Path(handle.name).stat().st_size
-        self.buf = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ) if self.size else b""
+        with open(path, "rb") as handle:
+            self.size = os.fstat(handle.fileno()).st_size
+            self.buf = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ)
+
+    def __enter__(self) -> _RosBag:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.buf.close()
 
     def error(self, problem: str) -> TdcrError:
         return _corrupt(self.path, self.KIND, problem)
@@ -204,26 +213,26 @@ class _RosBag:
         buf = self.buf if buf is None else buf
         where = f"{what} at byte {pos}"
         if end - pos < 8:
-            raise self.error(f"{where}: the record runs past byte {end}{self.cut(end)}")
+            raise self.error(f"{where}: the record runs past byte {end}{self.cut(end, buf)}")
         (header_len,) = struct.unpack_from("<I", buf, pos)
         if header_len > end - pos - 8:
             raise self.error(
                 f"{where}: a header length of {header_len} bytes runs past byte {end}"
-                + self.cut(end)
+                + self.cut(end, buf)
             )
         fields = self.fields(pos + 4, pos + 4 + header_len, where, buf)
         (data_len,) = struct.unpack_from("<I", buf, pos + 4 + header_len)
         start = pos + 8 + header_len
         if data_len > end - start:
             raise self.error(
-                f"{where}: {data_len} bytes of data run past byte {end}" + self.cut(end)
+                f"{where}: {data_len} bytes of data run past byte {end}" + self.cut(end, buf)
             )
         if len(fields.get("op", b"")) != 1:
             raise self.error(f"{where}: no record op in its header")
         return fields, start, start + data_len, where
 
-    def cut(self, end: int) -> str:
-        return " (the file is truncated)" if end == self.size else ""
+    def cut(self, end: int, buf: bytes | mmap.mmap) -> str:
+        return " (the file is truncated)" if buf is self.buf and end == self.size else ""
 
     def integer(self, fields: dict[str, bytes], name: str, size: int, where: str) -> int:
         value = fields.get(name)
@@ -232,9 +241,8 @@ class _RosBag:
         return int.from_bytes(value, "little")
 
     def check(self) -> RecordingIndex:
-        """The cheap structural pass; raises TdcrError at the first fault."""
-        header_end = len(_ROSBAG_MAGIC)
-        fields, start, data_end, where = self.record(header_end, self.size, "the bag header")
+        """The cheap structural pass; raises TdcrError at the first fault, in file order."""
+        fields, _, data_end, where = self.record(len(_ROSBAG_MAGIC), self.size, "the bag header")
         if fields["op"][0] != _OP_BAG_HEADER:
             raise self.error(f"{where}: not a bag header (op {fields['op'][0]})")
         index_pos = self.integer(fields, "index_pos", 8, where)
@@ -242,13 +250,44 @@ class _RosBag:
         chunk_count = self.integer(fields, "chunk_count", 4, where)
         if index_pos == 0:
             raise self.error("the recording was not finished (the bag header has no index)")
-        if index_pos > self.size:
+        if index_pos > self.size or (index_pos == self.size and conn_count + chunk_count):
             raise self.error(
                 f"the file is truncated: the index starts at byte {index_pos}, the file ends at "
                 f"byte {self.size}"
             )
         if index_pos < data_end:
             raise self.error(f"{where}: index_pos {index_pos} points inside the bag header")
+
+        # The chunks, each followed by its index records, fill the file up to the index.
+        self.chunks: list[tuple[int, str, int, int, int, dict[int, np.ndarray]]] = []
+        pos = data_end
+        while pos < index_pos:
+            k = len(self.chunks)
+            fields, start, end, where = self.record(pos, index_pos, f"chunk {k}")
+            if fields["op"][0] != _OP_CHUNK:
+                raise self.error(f"{where}: expected a chunk, found op {fields['op'][0]}")
+            compression = fields.get("compression", b"").decode("latin-1")
+            if compression not in _COMPRESSIONS:
+                raise self.error(f"{where}: unknown compression {compression!r}")
+            size = self.integer(fields, "size", 4, where)
+            entries: dict[int, np.ndarray] = {}
+            self.chunks.append((pos, compression, start, end, size, entries))
+            pos = end
+            while pos < index_pos:
+                fields, start, end, where = self.record(
+                    pos, index_pos, f"the record after chunk {k}"
+                )
+                if fields["op"][0] != _OP_INDEX_DATA:
+                    break
+                conn = self.integer(fields, "conn", 4, where)
+                count = self.integer(fields, "count", 4, where)
+                if self.integer(fields, "ver", 4, where) != 1 or end - start != 12 * count:
+                    raise self.error(f"{where}: {count} entries do not fill {end - start} bytes")
+                table = np.frombuffer(self.buf, _INDEX_ENTRY, count, start).copy()
+                if count and table["offset"].max() >= size:
+                    raise self.error(f"{where}: an entry points past the end of chunk {k}")
+                entries[conn] = table
+                pos = end
 
         # The index section: one connection record per connection, one chunk-info per chunk.
         connections: dict[int, tuple[str, str]] = {}
@@ -275,12 +314,8 @@ class _RosBag:
                 if end - start != 8 * count:
                     raise self.error(f"{where}: {count} connection counts in {end - start} bytes")
                 pairs = struct.unpack_from(f"<{2 * count}I", self.buf, start)
-                infos[chunk_pos] = (
-                    first,
-                    last,
-                    dict(zip(pairs[::2], pairs[1::2], strict=True)),
-                    where,
-                )
+                counts = dict(zip(pairs[::2], pairs[1::2], strict=True))
+                infos[chunk_pos] = (first, last, counts, where)
             else:
                 raise self.error(f"{where}: op {op} has no place in the index section")
             pos = end
@@ -290,64 +325,37 @@ class _RosBag:
                 f"index section at byte {index_pos} holds {len(connections)} and {len(infos)}"
             )
 
-        # The chunks, each followed by its index records, fill the file up to the index.
-        self.chunks: list[tuple[int, str, int, int, int, dict[int, np.ndarray]]] = []
+        # The chunks against the index section.
         self.connections = connections
-        depth = {
-            t: 0 for t, type_ in connections.values() if _DEPTH_IMAGE.match(t) and "Image" in type_
-        }
-        pos = data_end
-        while pos < index_pos:
-            k = len(self.chunks)
-            fields, start, end, where = self.record(pos, index_pos, f"chunk {k}")
-            if fields["op"][0] != _OP_CHUNK:
-                raise self.error(f"{where}: expected a chunk, found op {fields['op'][0]}")
-            compression = fields.get("compression", b"").decode("latin-1")
-            if compression not in _COMPRESSIONS:
-                raise self.error(f"{where}: unknown compression {compression!r}")
-            size = self.integer(fields, "size", 4, where)
-            if pos not in infos:
+        for k, (chunk_pos, _, _, _, _, entries) in enumerate(self.chunks):
+            where = f"chunk {k} at byte {chunk_pos}"
+            if chunk_pos not in infos:
                 raise self.error(f"{where}: no chunk-info record points at it")
-            first, last, counts, info_where = infos[pos]
-            entries: dict[int, np.ndarray] = {}
-            chunk = (pos, compression, start, end, size, entries)
-            pos = end
-            while pos < index_pos:
-                fields, start, end, where = self.record(
-                    pos, index_pos, f"index record after chunk {k}"
-                )
-                if fields["op"][0] != _OP_INDEX_DATA:
-                    break
-                conn = self.integer(fields, "conn", 4, where)
-                count = self.integer(fields, "count", 4, where)
-                if self.integer(fields, "ver", 4, where) != 1 or end - start != 12 * count:
-                    raise self.error(f"{where}: {count} entries do not fill {end - start} bytes")
-                if conn not in connections:
-                    raise self.error(f"{where}: unknown connection {conn}")
-                table = np.frombuffer(self.buf, _INDEX_ENTRY, count, start)
-                times = table["sec"].astype(np.int64) * _NS + table["nsec"]
-                if count and (
-                    table["offset"].max() >= size or times.min() < first or times.max() > last
-                ):
-                    raise self.error(
-                        f"{where}: an entry points outside chunk {k} (offset or time beyond it)"
-                    )
-                entries[conn] = table
-                topic = connections[conn][0]
-                if topic in depth:
-                    depth[topic] += count
-                pos = end
+            first, last, counts, info_where = infos[chunk_pos]
             if {c: len(t) for c, t in entries.items()} != counts:
                 raise self.error(
-                    f"chunk {k} at byte {chunk[0]}: its index records disagree with its "
-                    f"chunk-info record ({info_where})"
+                    f"{where}: its index records disagree with its chunk-info record ({info_where})"
                 )
-            self.chunks.append(chunk)
+            for conn, table in entries.items():
+                times = table["sec"].astype(np.int64) * _NS + table["nsec"]
+                if conn not in connections:
+                    raise self.error(f"{where}: indexes unknown connection {conn}")
+                if len(times) and (times.min() < first or times.max() > last):
+                    raise self.error(f"{where}: an index entry's time is outside the chunk's")
         if len(self.chunks) != chunk_count:
             missing = sorted(set(infos) - {c[0] for c in self.chunks})
             raise self.error(
                 f"a chunk-info record points at byte {missing[0]}: no chunk starts there"
             )
+        depth = {
+            topic: 0
+            for topic, type_ in connections.values()
+            if _DEPTH_IMAGE.match(topic) and type_ == "sensor_msgs/Image"
+        }
+        for *_, entries in self.chunks:
+            for conn, table in entries.items():
+                if connections[conn][0] in depth:
+                    depth[connections[conn][0]] += len(table)
         return RecordingIndex(self.path, self.KIND, depth)
 
     def time(self, fields: dict[str, bytes], name: str, where: str) -> int:

@@ -96,27 +96,23 @@ def ingest_shard(
     for camera in cameras:
         bag = raw_dir / camera.bags[shard]
         seen = np.zeros(len(rows), dtype=bool)
-        frame_number = None
-        try:
-            for frame in read_depth_frames(bag):
-                frame_number = frame.frame_number
-                stats.frames += 1
-                k = int(np.searchsorted(t_start, frame.time_s + TIME_TOLERANCE_S, "right")) - 1
-                if k < 0 or frame.time_s > t_end[k] + TIME_TOLERANCE_S:
-                    stats.frames_outside_windows += 1
-                    continue
-                seen[k] = True
-                points = deproject(
-                    frame.depth, _intrinsics(camera, frame.intrinsics), frame.depth_units
-                )
-                points = transform_points(points, camera.camera_to_robot)
-                inside = options.crop.contains(points)
-                stats.points_in_frames += len(points)
-                stats.points_dropped_by_crop += int(len(points) - inside.sum())
-                parts[k].append(points[inside])
-        except RuntimeError as error:  # librealsense failing mid-file: a corrupt bag
-            where = "at the start" if frame_number is None else f"after frame {frame_number}"
-            raise TdcrError(f"{bag}: unreadable {where} ({error})") from None
+        # The reader raises a one-line TdcrError naming the bag for a corrupt file or a lost
+        # frame, so a window without frames below is one the recording truly lacks.
+        for frame in read_depth_frames(bag):
+            stats.frames += 1
+            k = int(np.searchsorted(t_start, frame.time_s + TIME_TOLERANCE_S, "right")) - 1
+            if k < 0 or frame.time_s > t_end[k] + TIME_TOLERANCE_S:
+                stats.frames_outside_windows += 1
+                continue
+            seen[k] = True
+            points = deproject(
+                frame.depth, _intrinsics(camera, frame.intrinsics), frame.depth_units
+            )
+            points = transform_points(points, camera.camera_to_robot)
+            inside = options.crop.contains(points)
+            stats.points_in_frames += len(points)
+            stats.points_dropped_by_crop += int(len(points) - inside.sum())
+            parts[k].append(points[inside])
         if not seen.all():
             k = int(np.argmin(seen))
             raise TdcrError(

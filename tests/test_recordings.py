@@ -1,0 +1,499 @@
+"""Recordings are read without a dropped frame, and a bad recording fails fast and clearly.
+
+A reader late after playback starts, several readers on a saturated CPU, a lost frame, corrupt
+and truncated files (through the command line, in a subprocess with a timeout so a hang fails the
+test instead of blocking the suite), a librealsense call that never returns, and bag-to-points
+refusing to overwrite its input. Recordings are tiny: our writer's .bag, librealsense 2.59's own
+.db3 (tests/librealsense_recorder.py, the pinned pyrealsense2) and 2.57's own .bag.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from test_bag_librealsense import pyrealsense2_257, record  # noqa: F401 (a fixture)
+
+from tdcr_mdn.capture import bag as bag_module
+from tdcr_mdn.capture.bag import RealSenseBagWriter, StreamIntrinsics, read_depth_frames
+from tdcr_mdn.capture.raw import CameraRecord
+from tdcr_mdn.capture.recording import check_recording, locate_fault
+from tdcr_mdn.errors import TdcrError
+from tdcr_mdn.ingest.pointcloud import BoundingBox
+from tdcr_mdn.ingest.shard import IngestOptions, ingest_shard
+from tdcr_mdn.native import import_pyrealsense2
+
+RECORDER = Path(__file__).with_name("librealsense_recorder.py")
+CLI = str(Path(sys.executable).with_name("tdcr-mdn"))
+W, H = 32, 24
+INTR = StreamIntrinsics(W, H, 30.5, 30.25, 15.5, 11.5)
+FPS = 30
+N_FRAMES = 24  # 0.8 s of recording at 30 fps
+LATE_S = 1.2  # longer than the whole recording: real-time playback would keep only the last
+
+
+def write_bag(path: Path, n: int = N_FRAMES, chunk_bytes: int | None = None, seed: int = 0):
+    """n frames of noisy depth and colour (hardly compressible: every chunk holds real data),
+    at 30 fps from 0 s; chunk_bytes: flush chunks at this size (several chunks in a tiny bag)."""
+    rng = np.random.default_rng(seed)
+    with pytest.MonkeyPatch.context() as patch:
+        if chunk_bytes is not None:
+            patch.setattr(bag_module, "_CHUNK_BYTES", chunk_bytes)
+        with RealSenseBagWriter(path, serial="1", depth=INTR, color=INTR, fps=FPS) as writer:
+            for k in range(n):
+                depth = rng.integers(1000, 4000, (H, W), dtype=np.uint16)
+                color = rng.integers(0, 256, (H, W, 3), dtype=np.uint8)
+                writer.write(k / FPS, depth, color)
+    return path
+
+
+def record_db3(path: Path, frames: int, pace_s: float) -> dict:
+    """A .db3 recorded by librealsense itself (the pinned pyrealsense2) from a software device."""
+    options = ["--frames", str(frames), "--color", "--pace-s", str(pace_s)]
+    options += ["--width", str(W), "--height", str(H)]
+    proc = subprocess.run(
+        [sys.executable, str(RECORDER), str(path), *options],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout)
+
+
+@pytest.fixture(scope="module")
+def writer_bag(tmp_path_factory) -> Path:
+    return write_bag(tmp_path_factory.mktemp("rec") / "writer.bag")
+
+
+@pytest.fixture(scope="module")
+def sdk_db3(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("rec") / "sdk.db3"
+    info = record_db3(path, N_FRAMES, 1 / FPS)
+    assert len(info["kept"]) == N_FRAMES
+    return path
+
+
+@pytest.fixture(scope="module")
+def sdk_bag(pyrealsense2_257, tmp_path_factory) -> Path:  # noqa: F811
+    path = tmp_path_factory.mktemp("rec") / "sdk.bag"
+    info, _ = record(
+        pyrealsense2_257, path, "--color", "--frames", str(N_FRAMES), "--pace-s", str(1 / FPS)
+    )
+    assert len(info["kept"]) == N_FRAMES
+    return path
+
+
+def _numbers(path: Path) -> list[int]:
+    return [f.frame_number for f in read_depth_frames(path)]
+
+
+class _Pyrealsense2:
+    """pyrealsense2 with ``pipeline`` replaced by a wrapper class around the real one."""
+
+    def __init__(self, pipeline: type) -> None:
+        self._rs = import_pyrealsense2()
+        self.pipeline = pipeline
+
+    def __getattr__(self, name: str):
+        return getattr(self._rs, name)
+
+    def pipeline_wrapper(self, pipe):
+        return self._rs.pipeline_wrapper(pipe.real)
+
+
+class _Pipeline:
+    """A real pipeline; subclasses make it late or lossy."""
+
+    def __init__(self) -> None:
+        self.real = import_pyrealsense2().pipeline()
+
+    def __getattr__(self, name: str):
+        return getattr(self.real, name)
+
+
+class _LatePipeline(_Pipeline):
+    """The reader comes back LATE_S after playback started, as a loaded machine's would."""
+
+    def start(self, config):
+        profile = self.real.start(config)
+        time.sleep(LATE_S)
+        return profile
+
+
+class _LossyPipeline(_Pipeline):
+    """Loses the second frame between playback and the reader."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls = 0
+
+    def try_wait_for_frames(self, timeout_ms: int):
+        ok, frames = self.real.try_wait_for_frames(timeout_ms)
+        if ok:
+            self.calls += 1
+            if self.calls == 2:
+                ok, frames = self.real.try_wait_for_frames(timeout_ms)
+        return ok, frames
+
+
+# -- every frame, always -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("recording", ["writer_bag", "sdk_db3", "sdk_bag"])
+def test_a_reader_late_after_start_loses_no_frame(recording, request, monkeypatch):
+    path = request.getfixturevalue(recording)
+    expected = _numbers(path)
+    assert len(expected) == N_FRAMES
+    monkeypatch.setattr(bag_module, "import_pyrealsense2", lambda: _Pyrealsense2(_LatePipeline))
+    assert _numbers(path) == expected
+
+
+@pytest.mark.parametrize(
+    ("recording", "first_missing"),
+    [("writer_bag", r"frame #2 at 0\.033333 s"), ("sdk_db3", r"frame #2 at 1\.033333 s")],
+)
+def test_a_lost_frame_is_an_error_naming_it(recording, first_missing, request, monkeypatch):
+    path = request.getfixturevalue(recording)
+    monkeypatch.setattr(bag_module, "import_pyrealsense2", lambda: _Pyrealsense2(_LossyPipeline))
+    got = []
+    with pytest.raises(TdcrError) as error:
+        got.extend(read_depth_frames(path))
+    message = str(error.value)
+    assert message.startswith(f"{path}: {N_FRAMES - 1} of {N_FRAMES} depth frames delivered")
+    assert re.search(f"first missing: {first_missing}", message)
+    assert "\n" not in message and len(got) == N_FRAMES - 1
+
+
+STRESS = """
+import json, os, sys, threading
+os.sched_setaffinity(0, {int(sys.argv[1])})
+os.nice(10)  # the busy processes beside it win every contest for the core
+from tdcr_mdn.capture.bag import read_depth_frames
+got = {}
+def read(path):
+    try:
+        got[path] = [f.frame_number for f in read_depth_frames(path)]
+    except Exception as error:
+        got[path] = str(error)
+threads = [threading.Thread(target=read, args=(path,)) for path in sys.argv[2:]]
+for thread in threads:
+    thread.start()
+for thread in threads:
+    thread.join()
+print(json.dumps(got))
+"""
+BUSY = "import os, sys; os.sched_setaffinity(0, {int(sys.argv[1])})\nwhile True: pass"
+
+
+def test_concurrent_reads_on_a_saturated_cpu_lose_nothing(tmp_path):
+    """Five whole recordings read at once by threads of one process, niced and pinned to one
+    core that three busy processes keep saturated: each reader is late again and again (with
+    set_real_time after start() most reads lost their first frames here)."""
+    bags = [str(write_bag(tmp_path / f"b{k}.bag", n=30, seed=k)) for k in range(5)]
+    core = str(min(os.sched_getaffinity(0)))
+    busy = [subprocess.Popen([sys.executable, "-c", BUSY, core]) for _ in range(3)]
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-c", STRESS, core, *bags],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    finally:
+        for process in busy:
+            process.kill()
+            process.wait()
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout) == {bag: list(range(1, 31)) for bag in bags}
+
+
+# -- corrupt recordings --------------------------------------------------------------------------
+
+
+def _layout(data: bytes) -> list[tuple[int, int, int, int]]:
+    """(position, op, data start, data end) of every top-level record after the magic."""
+    out, pos = [], 13
+    while pos < len(data):
+        (header_len,) = struct.unpack_from("<I", data, pos)
+        header, fields_at = data[pos + 4 : pos + 4 + header_len], 0
+        op = None
+        while fields_at < len(header):
+            (n,) = struct.unpack_from("<I", header, fields_at)
+            name, _, value = header[fields_at + 4 : fields_at + 4 + n].partition(b"=")
+            op = value[0] if name == b"op" else op
+            fields_at += 4 + n
+        (data_len,) = struct.unpack_from("<I", data, pos + 4 + header_len)
+        start = pos + 8 + header_len
+        out.append((pos, op, start, start + data_len))
+        pos = start + data_len
+    return out
+
+
+def _flip(data: bytes, at: int, n: int) -> bytes:
+    return data[:at] + bytes(b ^ 0xFF for b in data[at : at + n]) + data[at + n :]
+
+
+def _chunks(data: bytes) -> list[tuple[int, int, int, int]]:
+    return [r for r in _layout(data) if r[1] == 0x05]
+
+
+def _index_pos(data: bytes) -> int:
+    return next(r[0] for r in _layout(data) if r[1] in (0x06, 0x07))
+
+
+# name -> (how to break the bytes, what the one line must say)
+CORRUPTIONS = {
+    "16 bytes flipped in a chunk's data": (
+        lambda d: _flip(d, (_chunks(d)[2][2] + _chunks(d)[2][3]) // 2, 16),
+        r"depth frames delivered; the file is damaged: .*chunk 2 at byte \d+: its lz4 data",
+    ),
+    "4 KB flipped in a chunk's data": (
+        lambda d: _flip(d, _chunks(d)[3][2] + 100, 4096),
+        r"depth frames delivered; the file is damaged: .*chunk 3 at byte \d+",
+    ),
+    "a chunk's record header flipped": (
+        lambda d: _flip(d, _chunks(d)[2][0], 4),
+        r"corrupt ROS bag: the record after chunk 1 at byte \d+: a header length",
+    ),
+    "an index record after a chunk flipped": (
+        lambda d: _flip(d, _chunks(d)[1][3] + 20, 16),
+        r"corrupt ROS bag: .*after chunk 1",
+    ),
+    "a connection record of the index section flipped": (
+        lambda d: _flip(d, _index_pos(d) + 8, 16),
+        r"corrupt ROS bag: index-section record at byte \d+",
+    ),
+    "a chunk-info record flipped": (
+        lambda d: _flip(d, _layout(d)[-1][0] + 30, 8),
+        r"corrupt ROS bag: ",
+    ),
+    "the bag header's index_pos flipped": (
+        lambda d: _flip(d, 13 + 4 + 4 + len("index_pos="), 3),
+        r"corrupt ROS bag: the file is truncated: the index starts at byte \d+",
+    ),
+    "truncated inside the bag header": (lambda d: d[:100], r"corrupt ROS bag: the bag header"),
+    "truncated inside a chunk": (
+        lambda d: d[: _chunks(d)[2][2] + 50],
+        r"corrupt ROS bag: the file is truncated",
+    ),
+    "truncated at the index": (
+        lambda d: d[: _index_pos(d)],
+        r"corrupt ROS bag: the file is truncated",
+    ),
+    "truncated inside the index": (
+        lambda d: d[: _index_pos(d) + 100],
+        r"corrupt ROS bag: index-section record .*\(the file is truncated\)",
+    ),
+    "truncated by one byte": (lambda d: d[:-1], r"\(the file is truncated\)"),
+    "a chunk's end broken (5 bytes gone)": (
+        lambda d: d[: _chunks(d)[1][3] - 5] + d[_chunks(d)[1][3] :],
+        r"corrupt ROS bag: .*(after chunk 1|chunk 2)",
+    ),
+    "a chunk's data length too long": (
+        lambda d: (
+            d[: _chunks(d)[1][2] - 4]
+            + struct.pack("<I", _chunks(d)[1][3] - _chunks(d)[1][2] + 7)
+            + d[_chunks(d)[1][2] :]
+        ),
+        r"corrupt ROS bag: .*chunk",
+    ),
+    "an empty file": (lambda d: b"", r"not a readable RealSense bag \(an empty file\)"),
+}
+
+
+@pytest.fixture(scope="module")
+def chunked_bag(tmp_path_factory) -> bytes:
+    """The bytes of a bag of 24 frames in 8 LZ4 chunks."""
+    path = write_bag(tmp_path_factory.mktemp("chunked") / "c.bag", chunk_bytes=8000)
+    data = path.read_bytes()
+    assert len(_chunks(data)) >= 6
+    return data
+
+
+@pytest.mark.parametrize("case", list(CORRUPTIONS))
+def test_a_corrupt_recording_fails_fast_with_one_line(case, chunked_bag, tmp_path):
+    breaking, message = CORRUPTIONS[case]
+    path = tmp_path / "broken.bag"
+    path.write_bytes(breaking(chunked_bag))
+    out = tmp_path / "points.ply"
+    start = time.monotonic()
+    proc = subprocess.run(
+        [CLI, "bag-to-points", str(path), str(out)], capture_output=True, text=True, timeout=60
+    )
+    elapsed = time.monotonic() - start
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2, proc.stderr or proc.stdout
+    assert len(lines) == 1 and lines[0].startswith(f"tdcr-mdn: error: {path}: "), proc.stderr
+    assert re.search(message, lines[0]), lines[0]
+    assert not out.exists() and proc.stdout == ""
+    assert elapsed < 20, f"{elapsed:.1f} s"
+
+
+def test_valid_recordings_pass_the_check(writer_bag, sdk_db3, sdk_bag, chunked_bag, tmp_path):
+    (tmp_path / "c.bag").write_bytes(chunked_bag)
+    none = tmp_path / "none.bag"
+    with RealSenseBagWriter(none, serial="1", depth=INTR, color=None, compression="none") as w:
+        for k in range(3):
+            w.write(k / FPS, np.full((H, W), 1000 + k, np.uint16))
+    for path, kind in [
+        (writer_bag, "ROS bag"),
+        (sdk_bag, "ROS bag"),
+        (sdk_db3, "rosbag2 SQLite"),
+        (tmp_path / "c.bag", "ROS bag"),
+        (none, "ROS bag"),
+    ]:
+        index = check_recording(path)
+        assert index.kind == kind and locate_fault(path) is None
+        assert index.depth_frames() == len(_numbers(path)) == (3 if path == none else N_FRAMES)
+
+
+def test_a_corrupt_db3_is_one_line(sdk_db3, tmp_path):
+    data = sdk_db3.read_bytes()
+    for name, broken in [
+        ("truncated", data[: len(data) // 2]),
+        ("pages flipped", _flip(data, 4096 + 16, 64)),
+    ]:
+        path = tmp_path / f"{name}.db3"
+        path.write_bytes(broken)
+        with pytest.raises(TdcrError, match=rf"{path}: .*(corrupt rosbag2 SQLite|delivered)"):
+            list(read_depth_frames(path))
+
+
+def test_the_check_costs_a_small_fraction_of_the_read(tmp_path):
+    """On a bag of 300 424x240 frame pairs (a fifth of a paper-scale shard) the check of the
+    container takes under a tenth of the read (best of three each)."""
+    w, h = 424, 240
+    intr = StreamIntrinsics(w, h, 222.5, 222.5, (w - 1) / 2, (h - 1) / 2)
+    rng = np.random.default_rng(0)
+    path = tmp_path / "big.bag"
+    with RealSenseBagWriter(path, serial="1", depth=intr, color=intr) as writer:
+        for k in range(300):
+            depth = np.zeros((h, w), np.uint16)
+            depth[40:200, 100 + k % 50 : 200 + k % 50] = rng.integers(3000, 3040, (160, 100))
+            writer.write(k / FPS, depth, np.zeros((h, w, 3), np.uint8))
+
+    def best(call) -> float:
+        times = []
+        for _ in range(3):
+            start = time.perf_counter()
+            call()
+            times.append(time.perf_counter() - start)
+        return min(times)
+
+    check = best(lambda: check_recording(path))
+    read = best(lambda: sum(1 for _ in read_depth_frames(path)))
+    assert check < read / 10, f"check {check * 1e3:.1f} ms, read {read * 1e3:.1f} ms"
+
+
+# -- a librealsense call that never returns ------------------------------------------------------
+
+HANG = """
+import sys, time
+from tdcr_mdn.capture import bag
+real = bag.import_pyrealsense2()
+
+class Pipeline:
+    def __init__(self):
+        self.real = real.pipeline()
+    def start(self, config):
+        time.sleep(600)  # as librealsense spinning on a corrupt file
+
+class Rs:
+    pipeline = Pipeline
+    def __getattr__(self, name):
+        return getattr(real, name)
+    def pipeline_wrapper(self, pipe):
+        return real.pipeline_wrapper(pipe.real)
+
+bag.import_pyrealsense2 = Rs
+bag.CALL_LIMIT_S = 1.0
+list(bag.read_depth_frames(sys.argv[1]))
+"""
+
+
+def test_a_hung_librealsense_call_ends_the_process_with_one_line(writer_bag):
+    start = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-c", HANG, str(writer_bag)], capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == (
+        f"tdcr-mdn: error: {writer_bag}: librealsense did not return from opening the "
+        "recording within 1 s"
+    )
+    assert time.monotonic() - start < 20
+
+
+# -- ingestion -----------------------------------------------------------------------------------
+
+
+def _shard(tmp_path: Path) -> tuple[pd.DataFrame, list[CameraRecord], IngestOptions]:
+    write_bag(tmp_path / "c.bag")
+    captures = pd.DataFrame(
+        {
+            "capture_id": [0, 1],
+            "config_id": [0, 1],
+            "start_id": [0, 0],
+            "shard": [0, 0],
+            "t_start": [0.0, 0.4],
+            "t_end": [0.3, 0.8],
+        }
+    )
+    cameras = [CameraRecord("c", "1", {0: "c.bag"}, np.eye(4))]
+    return captures, cameras, IngestOptions(BoundingBox(np.full(3, -9.0), np.full(3, 9.0)))
+
+
+def test_ingestion_names_the_bag_for_a_truncated_or_lossy_read(tmp_path, monkeypatch):
+    captures, cameras, options = _shard(tmp_path)
+    points, stats = ingest_shard(tmp_path, captures, cameras, 0, options)
+    assert stats.frames == N_FRAMES and set(points["capture_id"]) == {0, 1}
+    data = (tmp_path / "c.bag").read_bytes()
+    (tmp_path / "c.bag").write_bytes(data[: len(data) // 2])
+    with pytest.raises(TdcrError, match=r"c\.bag: corrupt ROS bag: the file is truncated") as e:
+        ingest_shard(tmp_path, captures, cameras, 0, options)
+    assert "captures.csv" not in str(e.value)
+    (tmp_path / "c.bag").write_bytes(data)
+    monkeypatch.setattr(bag_module, "import_pyrealsense2", lambda: _Pyrealsense2(_LatePipeline))
+    ingest_shard(tmp_path, captures, cameras, 0, options)  # late, and nothing lost
+    monkeypatch.setattr(bag_module, "import_pyrealsense2", lambda: _Pyrealsense2(_LossyPipeline))
+    with pytest.raises(TdcrError, match=rf"c\.bag: {N_FRAMES - 1} of {N_FRAMES} depth frames"):
+        ingest_shard(tmp_path, captures, cameras, 0, options)
+
+
+# -- bag-to-points never overwrites its input ----------------------------------------------------
+
+
+def test_bag_to_points_refuses_its_input_or_a_folder_as_output(writer_bag, tmp_path):
+    bag = tmp_path / "x.bag"
+    bag.write_bytes(writer_bag.read_bytes())
+    original = bag.read_bytes()
+    (tmp_path / "link.bag").symlink_to(bag)
+    os.link(bag, tmp_path / "hard.bag")
+    (tmp_path / "sub").mkdir()
+    cases = [
+        ([str(bag), str(bag)], "is the input recording"),
+        (["x.bag", "./sub/../x.bag"], "is the input recording"),
+        ([str(bag), str(tmp_path / "link.bag")], "is the input recording"),
+        ([str(tmp_path / "link.bag"), "hard.bag"], "is the input recording"),
+        ([str(bag), str(tmp_path / "sub")], "is a folder"),
+    ]
+    for args, message in cases:
+        proc = subprocess.run(
+            [CLI, "bag-to-points", *args], capture_output=True, text=True, cwd=tmp_path, timeout=60
+        )
+        assert proc.returncode == 2, proc.stderr
+        assert proc.stderr.count("\n") == 1 and message in proc.stderr, proc.stderr
+        assert args[1] in proc.stderr
+        assert bag.read_bytes() == original
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["hard.bag", "link.bag", "sub", "x.bag"]
+    assert list((tmp_path / "sub").iterdir()) == []
