@@ -7,7 +7,7 @@ import pandas as pd
 
 from tdcr_mdn.capture.raw import read_captures_csv
 from tdcr_mdn.errors import TdcrError
-from tdcr_mdn.ingest.dataset import configurations_table, write_dataset
+from tdcr_mdn.ingest.dataset import configurations_table, read_parquet_checked, write_dataset
 from tdcr_mdn.robot import load_robot_spec
 from tdcr_mdn.workflow import job_log
 
@@ -16,7 +16,7 @@ with job_log(snakemake) as log:
     captures = read_captures_csv(snakemake.input.captures)
     spec = load_robot_spec(snakemake.input.robot)
     configurations = configurations_table(captures, section["test_fraction"], snakemake.params.seed)
-    points = pd.concat([pd.read_parquet(p) for p in snakemake.input.points], ignore_index=True)
+    points = pd.concat([read_parquet_checked(p) for p in snakemake.input.points], ignore_index=True)
     points = points.sort_values(["config_id", "capture_id"], kind="stable", ignore_index=True)
     stats = [json.loads(open(p).read()) for p in snakemake.input.stats]
     n_tendons = spec.n_tendons

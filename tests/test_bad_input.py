@@ -239,6 +239,14 @@ def _garbage(path: Path) -> None:
     path.write_bytes(np.random.default_rng(0).bytes(3000))
 
 
+def _flip_middle(path: Path) -> None:
+    """64 bytes inverted in the middle of the file: inside a data page, past the header."""
+    data = bytearray(path.read_bytes())
+    middle = len(data) // 2
+    data[middle : middle + 64] = bytes(b ^ 0xFF for b in data[middle : middle + 64])
+    path.write_bytes(bytes(data))
+
+
 @pytest.mark.parametrize(
     ("name", "damage", "message"),
     [
@@ -249,6 +257,8 @@ def _garbage(path: Path) -> None:
             "configurations.parquet: unreadable (",
         ),
         ("points.parquet", lambda p: p.write_bytes(b""), "points.parquet: unreadable ("),
+        # the page checksums catch damage that would otherwise read as plausible points
+        ("points.parquet", _flip_middle, "points.parquet: unreadable (could not verify page"),
         ("dataset.json", lambda p: p.write_bytes(b"\xff\xfe{"), "dataset.json: not JSON ("),
         ("dataset.json", lambda p: p.write_text("{"), "dataset.json: not JSON ("),
         ("dataset.json", lambda p: p.write_text("[2]"), "dataset.json: expected a JSON object"),

@@ -9,7 +9,8 @@ The format (read by training and every later stage, and by people's own tools):
 * ``dataset.json``: number of tendons, units, bounding box, the robot spec used, provenance.
 
 The three files are written into a temporary folder beside the destination and moved into
-place together, so a failure never leaves a partial dataset.
+place together, so a failure never leaves a partial dataset. The parquet files carry page
+checksums, verified when read: a damaged file is an error, never plausible numbers.
 """
 
 from __future__ import annotations
@@ -70,20 +71,45 @@ def write_dataset(
 ) -> None:
     """Write the three files into destination (a folder) atomically, replacing old ones."""
     with atomic_folder(destination) as staging:
-        configurations.to_parquet(staging / "configurations.parquet", index=False)
-        points.to_parquet(staging / "points.parquet", index=False, compression="zstd")
+        configurations.to_parquet(
+            staging / "configurations.parquet", index=False, write_page_checksum=True
+        )
+        points.to_parquet(
+            staging / "points.parquet", index=False, compression="zstd", write_page_checksum=True
+        )
         (staging / "dataset.json").write_text(json.dumps(metadata, indent=1) + "\n")
 
 
+def read_parquet_checked(path: str | Path) -> pd.DataFrame:
+    """A parquet table, its page checksums verified where it has them; TdcrError naming the
+    file when it is missing, damaged or not parquet."""
+    import pyarrow
+
+    path = Path(path)
+    if not path.is_file():
+        raise TdcrError(f"{path}: not found")
+    try:
+        return pd.read_parquet(path, page_checksum_verification=True)
+    except (ValueError, OSError, pyarrow.ArrowException) as error:
+        text = " ".join(str(error).split())[:200]
+        raise TdcrError(f"{path}: unreadable ({text})") from None
+
+
 def read_dataset(folder: str | Path) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, Any]]:
-    """(configurations, points, metadata) of a dataset folder."""
+    """(configurations, points, metadata) of a dataset folder; TdcrError naming the file that
+    is missing or unreadable."""
     folder = Path(folder)
     for name in FILES:
         if not (folder / name).is_file():
             raise TdcrError(f"{folder / name}: not found (not a dataset folder?)")
-    metadata = json.loads((folder / "dataset.json").read_text())
+    try:
+        metadata = json.loads((folder / "dataset.json").read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise TdcrError(f"{folder / 'dataset.json'}: not JSON ({error})") from None
+    if not isinstance(metadata, dict):
+        raise TdcrError(f"{folder / 'dataset.json'}: expected a JSON object")
     return (
-        pd.read_parquet(folder / "configurations.parquet"),
-        pd.read_parquet(folder / "points.parquet"),
+        read_parquet_checked(folder / "configurations.parquet"),
+        read_parquet_checked(folder / "points.parquet"),
         metadata,
     )

@@ -7,7 +7,6 @@ A density in metres follows from one in the normalised frame by subtracting sum(
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -108,32 +107,6 @@ class ConfigurationPoints:
         return self.points[self.start[rows][:, None] + offsets]
 
 
-def _read(folder: Path) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
-    """read_dataset's three parts; every way a file can be unreadable as TdcrError."""
-    import pyarrow
-
-    try:
-        configurations, points, metadata = read_dataset(folder)
-    except TdcrError:
-        raise
-    except (UnicodeDecodeError, json.JSONDecodeError) as error:  # dataset.json is read first
-        raise TdcrError(f"{folder / 'dataset.json'}: not JSON ({error})") from None
-    except (ValueError, OSError, pyarrow.ArrowException) as error:  # a corrupt or foreign file
-        # pyarrow does not always say which file: the first that fails on its own is the one
-        where = folder
-        for name in ("configurations.parquet", "points.parquet"):
-            try:
-                pd.read_parquet(folder / name)
-            except (ValueError, OSError, pyarrow.ArrowException):
-                where = folder / name
-                break
-        text = " ".join(str(error).split())[:200]
-        raise TdcrError(f"{where}: unreadable ({text})") from None
-    if not isinstance(metadata, dict):
-        raise TdcrError(f"{folder / 'dataset.json'}: expected a JSON object")
-    return configurations, points, metadata
-
-
 def _finite_column(table: pd.DataFrame, column: str, dtype: type, source: Path) -> np.ndarray:
     """A column as numbers, or TdcrError naming the file, column and first bad row."""
     try:
@@ -162,7 +135,7 @@ def load_split(folder: str | Path, split: str | None) -> tuple[ConfigurationPoin
     the dataset's metadata. TdcrError naming the file (and column and row) for an unreadable,
     empty or mis-shaped dataset, a repeated config_id, or a number that is not finite."""
     folder = Path(folder)
-    configurations, points, metadata = _read(folder)
+    configurations, points, metadata = read_dataset(folder)
     n = metadata.get("n_tendons")
     valid_n = isinstance(n, int) and not isinstance(n, bool) and n > 0
     columns = displacement_columns(n) if valid_n else []
