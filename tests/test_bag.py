@@ -240,10 +240,10 @@ def test_pyrealsense_playback_returns_every_frame(lz4_bag, pairs):
     assert device.get_info(rs.camera_info.name) == "Intel RealSense D405"
 
 
-def test_open3d_reader_returns_every_frame(lz4_bag, pairs):
+def _open3d_read(path: Path):
     o3d = import_open3d()
     reader = o3d.t.io.RSBagReader()
-    assert reader.open(str(lz4_bag))
+    assert reader.open(str(path))
     got = []
     while not reader.is_eof():  # it plays in real time: copy and go on at once
         image = reader.next_frame()
@@ -251,6 +251,17 @@ def test_open3d_reader_returns_every_frame(lz4_bag, pairs):
             got.append((np.asarray(image.depth).copy(), np.asarray(image.color).copy()))
     meta = reader.metadata
     reader.close()
+    return got, meta
+
+
+def test_open3d_reader_returns_every_frame(lz4_bag, pairs):
+    # open3d's reader plays in real time (upstream leaves set_real_time(false) out: it
+    # deadlocked), so on a loaded machine it can drop the first frames before its thread runs;
+    # this test checks our layout, not open3d's timing, so a short read is tried again.
+    for _ in range(3):
+        got, meta = _open3d_read(lz4_bag)
+        if len(got) == len(pairs):
+            break
     assert (meta.width, meta.height, meta.fps) == (W, H, 30)
     assert meta.depth_scale == pytest.approx(1 / 0.0001)  # open3d's scale is units per metre
     assert (meta.serial_number, meta.depth_format, meta.color_format) == (

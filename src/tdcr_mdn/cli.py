@@ -301,13 +301,14 @@ def build_parser() -> argparse.ArgumentParser:
         "bag-to-points",
         help="points of a RealSense bag's depth frames as a PLY file (camera frame)",
         description=(
-            "Deproject every depth frame of a RealSense .bag (or frame N) with the bag's own "
-            "intrinsics and depth scale, write the points (m, the camera's optical frame: x "
-            "right, y down, z forward) to OUT.ply, and print a JSON summary."
+            "Deproject every depth frame of a RealSense .bag or .db3 (or frame N) with the "
+            "bag's own intrinsics and depth scale, write the points (m, the camera's optical "
+            "frame: x right, y down, z forward) to OUT.ply, and print a JSON summary. A corrupt "
+            "recording, or one that plays back fewer frames than it holds, is an error."
         ),
     )
-    bag.add_argument("bag", metavar="BAG", help="RealSense .bag (with or without colour)")
-    bag.add_argument("out", metavar="OUT.ply", help="where to write the points")
+    bag.add_argument("bag", metavar="BAG", help="RealSense .bag or .db3 (with or without colour)")
+    bag.add_argument("out", metavar="OUT.ply", help="where to write the points (not BAG)")
     bag.add_argument("--frame", type=int, metavar="N", help="only the frame numbered N")
     bag.set_defaults(handler=_bag_to_points)
 
