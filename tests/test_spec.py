@@ -154,6 +154,14 @@ def test_file_errors_name_the_file(tmp_path):
         load_robot_spec(empty)
 
 
+def test_physical_edge_values_load():
+    # an incompressible backbone (nu = 0.5), and the finest discretisation allowed
+    spec = robot_spec_from_dict(_broken(lambda d: d["backbone"].update(poisson_ratio=0.5)))
+    assert spec.backbone.shear_modulus == pytest.approx(spec.backbone.youngs_modulus / 3)
+    fine = robot_spec_from_dict(_broken(lambda d: d["backbone"].update(ds=0.2 / 2000)))
+    assert fine.backbone.steps == 2000
+
+
 def test_a_spec_file_with_nan_names_the_file_and_field(tmp_path):
     path = tmp_path / "robot.yaml"
     path.write_text(PAPER_ROBOT.read_text().replace("length: 0.2", "length: .nan"))
