@@ -713,6 +713,12 @@ def read_depth_frames(path: str | os.PathLike[str]) -> Iterator[DepthFrame]:
             raise TdcrError(f"{path}: not a readable RealSense bag with depth ({error})") from None
         playback = profile.get_device().as_playback()
         stream = profile.get_stream(rs.stream.depth)
+        if index.depth_topic(stream.stream_index()) is None:
+            raise TdcrError(
+                f"{path}: the {index.kind}'s index has no depth image topic "
+                f"(/device_*/sensor_*/Depth_{stream.stream_index()}/image/data), so the frames "
+                "played back cannot be checked against it"
+            )
         expected = index.depth_frames(stream.stream_index())
         intr = stream.as_video_stream_profile().get_intrinsics()
         intrinsics = StreamIntrinsics(

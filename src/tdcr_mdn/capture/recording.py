@@ -19,6 +19,7 @@ only when playback came up short, to say where the file is damaged.
 from __future__ import annotations
 
 import bz2
+import contextlib
 import mmap
 import os
 import re
@@ -428,8 +429,9 @@ class _RosBag:
 _SQLITE_KIND = "rosbag2 SQLite"
 
 
-def _connect(path: Path) -> sqlite3.Connection:
-    return sqlite3.connect(f"{path.absolute().as_uri()}?mode=ro", uri=True)
+def _connect(path: Path) -> contextlib.closing[sqlite3.Connection]:
+    """A read-only connection, closed at the end of the ``with`` block."""
+    return contextlib.closing(sqlite3.connect(f"{path.absolute().as_uri()}?mode=ro", uri=True))
 
 
 def _check_sqlite(path: Path) -> RecordingIndex:
