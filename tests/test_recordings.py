@@ -365,8 +365,9 @@ def test_a_corrupt_db3_is_one_line(sdk_db3, tmp_path):
     ]:
         path = tmp_path / f"{name}.db3"
         path.write_bytes(broken)
-        with pytest.raises(TdcrError, match=rf"{path}: .*(corrupt rosbag2 SQLite|delivered)"):
+        with pytest.raises(TdcrError, match=rf"{path}: corrupt rosbag2 SQLite: ") as error:
             list(read_depth_frames(path))
+        assert "\n" not in str(error.value)
 
 
 def test_the_check_costs_a_small_fraction_of_the_read(tmp_path):

@@ -439,7 +439,10 @@ def _check_sqlite(path: Path) -> RecordingIndex:
         with _connect(path) as con:
             rows = con.execute("PRAGMA quick_check").fetchall()
             if rows != [("ok",)]:
-                raise _corrupt(path, _SQLITE_KIND, f"SQLite's quick_check: {rows[0][0]}")
+                # Its report is lines of problems: the first two, on one line.
+                problems = [p for r in rows for p in str(r[0]).splitlines() if "***" not in p]
+                report = "; ".join(problems[:2]) + ("; ..." if len(problems) > 2 else "")
+                raise _corrupt(path, _SQLITE_KIND, f"SQLite's quick_check: {report}")
             tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master")}
             if not {"topics", "messages"} <= tables:
                 raise _corrupt(path, _SQLITE_KIND, "no 'topics' and 'messages' tables")
