@@ -339,22 +339,35 @@ def test_a_corrupt_recording_fails_fast_with_one_line(case, chunked_bag, tmp_pat
     assert elapsed < 20, f"{elapsed:.1f} s"
 
 
-def test_valid_recordings_pass_the_check(writer_bag, sdk_db3, sdk_bag, chunked_bag, tmp_path):
-    (tmp_path / "c.bag").write_bytes(chunked_bag)
-    none = tmp_path / "none.bag"
-    with RealSenseBagWriter(none, serial="1", depth=INTR, color=None, compression="none") as w:
+@pytest.fixture(scope="module")
+def uncompressed_bag(tmp_path_factory) -> Path:
+    """Depth only, uncompressed chunks: 3 frames."""
+    path = tmp_path_factory.mktemp("rec") / "none.bag"
+    with RealSenseBagWriter(path, serial="1", depth=INTR, color=None, compression="none") as w:
         for k in range(3):
             w.write(k / FPS, np.full((H, W), 1000 + k, np.uint16))
-    for path, kind in [
-        (writer_bag, "ROS bag"),
-        (sdk_bag, "ROS bag"),
-        (sdk_db3, "rosbag2 SQLite"),
-        (tmp_path / "c.bag", "ROS bag"),
-        (none, "ROS bag"),
-    ]:
-        index = check_recording(path)
-        assert index.kind == kind and locate_fault(path) is None
-        assert index.depth_frames() == len(_numbers(path)) == (3 if path == none else N_FRAMES)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("recording", "kind", "frames"),
+    [
+        ("writer_bag", "ROS bag", N_FRAMES),
+        ("uncompressed_bag", "ROS bag", 3),
+        ("chunked", "ROS bag", N_FRAMES),
+        ("sdk_db3", "rosbag2 SQLite", N_FRAMES),
+        ("sdk_bag", "ROS bag", N_FRAMES),
+    ],
+)
+def test_valid_recordings_pass_the_check(recording, kind, frames, request, tmp_path):
+    if recording == "chunked":
+        path = tmp_path / "c.bag"
+        path.write_bytes(request.getfixturevalue("chunked_bag"))
+    else:
+        path = request.getfixturevalue(recording)
+    index = check_recording(path)
+    assert index.kind == kind and locate_fault(path) is None
+    assert index.depth_frames() == len(_numbers(path)) == frames
 
 
 def test_a_corrupt_db3_is_one_line(sdk_db3, tmp_path):
