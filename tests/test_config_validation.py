@@ -131,6 +131,8 @@ def test_a_range_with_equal_ends_passes_where_the_schema_allows_it():
             lambda c: c["simulation"].update(camera_model={"width": 4000}),
             "simulation.camera_model.width: 4000 is greater than the maximum of 1280",
         ),
+        (lambda c: c["planning"]["prm"].update(resolution=1e-9), "planning.prm.resolution: 1e-09"),
+        (lambda c: c["train"].update(collapse_threshold=1.5), "train.collapse_threshold: 1.5"),
     ],
 )
 def test_a_count_that_would_blow_up_time_or_memory_is_refused(edit, message):
@@ -141,6 +143,13 @@ def test_the_simulated_grid_is_bounded_before_it_is_built(paper_rod):
     section = validate(small_config(), SCHEMA, "config")["simulation"]
     section["grid"] = {"levels": 1000, "max_total_pull": 0.05}  # 10^12 configurations
     with pytest.raises(TdcrError, match=r"simulation\.grid\.levels: 1000 over 4 tendons .* 1e\+12"):
+        settings_from_config(section, paper_rod)
+
+
+def test_depth_units_must_hold_the_depth_range_in_16_bits(paper_rod):
+    section = validate(small_config(), SCHEMA, "config")["simulation"]
+    section["camera_model"]["depth_units"] = 1e-6  # 0.5 m would be 500,000 units
+    with pytest.raises(TdcrError, match=r"depth_units: 1e-06 m per unit puts noise\.max_range"):
         settings_from_config(section, paper_rod)
 
 

@@ -294,6 +294,7 @@ properties:
       collapse_threshold:
         type: number
         exclusiveMinimum: 0
+        exclusiveMaximum: 1
         default: 0.01
         description: a component is collapsed when its weight stays below this on every test configuration
       fig5_samples: {type: integer, minimum: 1, maximum: 1000000, default: 20000, description: points drawn for Fig. 5}
@@ -382,7 +383,7 @@ properties:
         properties:
           nodes: {type: integer, minimum: 1, maximum: 100000, default: 400, description: roadmap nodes (each checked against the environment)}
           neighbours: {type: integer, minimum: 1, maximum: 1000, default: 10, description: edges per node (each checked at every resolution step)}
-          resolution: {type: number, exclusiveMinimum: 0, default: 0.002, description: m per tendon between checked configurations of an edge}
+          resolution: {type: number, minimum: 1.0e-5, default: 0.002, description: "m per tendon between checked configurations of an edge (each edge is checked at span / resolution of them)"}
       states: {type: integer, minimum: 2, maximum: 10000, default: 30, description: states of the discretised trajectory (each bounded and checked by Monte Carlo)}
       ball_radius: {type: number, exclusiveMinimum: 0, default: 6.0, description: whitened radius beyond which triangles are left out (its chi-square tail is added)}
       monte_carlo:

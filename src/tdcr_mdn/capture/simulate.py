@@ -194,6 +194,7 @@ class SimulationSettings:
 # configurations of the full grid (levels per tendon multiplied) at most: it is built in memory
 # before the max_total_pull filter (the paper's is 8^4 = 4096)
 MAX_GRID = 1_000_000
+DEPTH_MAX = 65535  # the largest depth a 16-bit image holds, in depth units
 
 
 def settings_from_config(section: Mapping[str, Any], rod: CosseratRod) -> SimulationSettings:
@@ -216,6 +217,12 @@ def settings_from_config(section: Mapping[str, Any], rod: CosseratRod) -> Simula
             f"{len(grid)} configurations of the grid"
         )
     model = camera_model_from_config(section["camera_model"])
+    if model.noise.max_range / model.depth_units > DEPTH_MAX:
+        raise TdcrError(
+            f"simulation.camera_model.depth_units: {model.depth_units} m per unit puts "
+            f"noise.max_range ({model.noise.max_range} m) beyond the {DEPTH_MAX} units of a "
+            "16-bit depth image"
+        )
     placements = camera_placements(section["cameras"])
     check_cameras_see_robot(rod, model, placements)
     if section["frames_per_capture"] / model.fps > section["capture_period"]:
