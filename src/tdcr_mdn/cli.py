@@ -126,8 +126,7 @@ def _bag_to_points(args: argparse.Namespace) -> int:
         raise TdcrError(f"{args.out}: is the input recording {args.bag}; give another OUT.ply")
     points, summary = bag_to_points(args.bag, args.frame)
     write_ply(args.out, points)
-    json.dump({**summary, "out": args.out}, sys.stdout, indent=1)
-    sys.stdout.write("\n")
+    _print_json({**summary, "out": args.out})
     return 0
 
 
@@ -309,7 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bag.add_argument("bag", metavar="BAG", help="RealSense .bag or .db3 (with or without colour)")
     bag.add_argument("out", metavar="OUT.ply", help="where to write the points (not BAG)")
-    bag.add_argument("--frame", type=int, metavar="N", help="only the frame numbered N")
+    bag.add_argument("--frame", type=_integer(0), metavar="N", help="only the frame numbered N")
     bag.set_defaults(handler=_bag_to_points)
 
     tr = commands.add_parser(
