@@ -9,9 +9,11 @@ reruns it until done.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -21,6 +23,7 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
+import pandas as pd
 import pytest
 from conftest import REPO
 from mlflow.tracking import MlflowClient
@@ -156,7 +159,7 @@ def gone_within(pid: int, seconds: float) -> bool:
 
 
 def job_pids(folder: Path) -> list[int]:
-    return workflow.orphan_jobs(folder)
+    return workflow.job_processes_in(folder)
 
 
 # --- the parent run's status through a Snakemake invocation -------------------------------------
@@ -532,3 +535,105 @@ def test_the_job_name_carries_its_wildcards():
     assert workflow.os_error_line(OSError(errno.ENOSPC, "No space left on device")) == (
         "No space left on device"
     )
+
+
+# --- the small run, killed at random points and rerun until done (slow) -------------------------
+
+SMALL = str(REPO / "config" / "small.yaml")
+
+
+def reproduce(folder: Path) -> list[str]:
+    """The main command on the small config, in ``folder``."""
+    return [str(REPO / "reproduce.sh"), "-d", str(folder), "--configfile", SMALL, "--cores", "2"]
+
+
+def deterministic_outputs(results: Path) -> dict:
+    """What an interrupted run must reproduce exactly (timings, run ids and paths excluded)."""
+    ik = pd.read_csv(results / "ik" / "cases.csv")
+    planning = json.loads((results / "planning" / "planning.json").read_text())
+    selection = json.loads((results / "models" / "selection.json").read_text())
+    return {
+        "configurations": pd.read_parquet(results / "dataset" / "configurations.parquet"),
+        "points": pd.read_parquet(results / "dataset" / "points.parquet"),
+        "test_nll": {
+            str(p.relative_to(results)): json.loads(p.read_text())["test_nll"]
+            for p in sorted((results / "models").glob("*/K*/metrics.json"))
+        },
+        "choice": (selection["combination"], selection["components"]),
+        "ik_nll": ik[["config_id", *[c for c in ik.columns if "nll" in c]]],
+        "bounds": {k: planning[k]["bound"] for k in ("nominal", "optimised")},
+        "chosen_weights": (results / "models" / "chosen" / "model.pt").read_bytes(),
+    }
+
+
+def assert_runs_tell_the_truth(folder: Path) -> None:
+    found = runs(folder)
+    assert {name: len(v) for name, v in found.items() if len(v) > 1} == {}, "duplicate names"
+    status = {name: v[0].info.status for name, v in found.items()}
+    assert status == {"reproduction": "FINISHED"} | {
+        f"default K={k}": "FINISHED" for k in (1, 2, 3)
+    }
+    parent = found["reproduction"][0]
+    client = MlflowClient(tracking_uri=f"sqlite:///{folder / 'results' / 'mlflow.db'}")
+    last_metric = max(
+        m.timestamp
+        for key in parent.data.metrics
+        for m in client.get_metric_history(parent.info.run_id, key)
+    )
+    assert parent.info.end_time >= last_metric, "the parent ended before its last metric"
+
+
+@pytest.mark.slow
+def test_the_small_run_killed_at_random_points_ends_as_an_uninterrupted_one(tmp_path):
+    """Run by hand: .venv/bin/python -m pytest tests/test_reliability.py -m slow -s
+    (about 6 minutes on 2 cores; TDCR_RELIABILITY_SEED picks the kills)."""
+    seed = int(os.environ.get("TDCR_RELIABILITY_SEED", "19"))
+    chance = random.Random(seed)
+    base, killed = tmp_path / "uninterrupted", tmp_path / "killed"
+    done = subprocess.run(reproduce(base), capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert_runs_tell_the_truth(base)
+    # every kind of kill once, in a seeded order, and two more drawn at random
+    kinds = [(t, s) for t in ("snakemake", "job") for s in (signal.SIGTERM, signal.SIGKILL)]
+    plan = chance.sample(kinds, len(kinds)) + [chance.choice(kinds) for _ in range(2)]
+    history = []
+    for attempt in range(len(plan) + 6):
+        with open(tmp_path / f"attempt{attempt}.log", "w") as out:
+            process = subprocess.Popen(reproduce(killed), stdout=out, stderr=subprocess.STDOUT)
+            try:
+                if attempt < len(plan):  # then let it finish
+                    delay, (target, sig) = chance.uniform(4, 40), plan[attempt]
+                    try:
+                        process.wait(timeout=delay)
+                    except subprocess.TimeoutExpired:
+                        jobs = job_pids(killed) if target == "job" else []
+                        victim = jobs[0] if jobs else process.pid
+                        with contextlib.suppress(ProcessLookupError):
+                            os.kill(victim, sig)
+                        history.append(
+                            f"{delay:.0f} s: {sig.name} to "
+                            f"{'a job' if victim != process.pid else 'snakemake'}"
+                        )
+                process.wait(timeout=600)
+            finally:
+                if process.poll() is None:
+                    process.kill()
+                    process.wait()
+        # a hard-killed Snakemake's jobs end on their own, within seconds
+        deadline = time.monotonic() + workflow.GRACE_SECONDS + 5
+        while job_pids(killed) and time.monotonic() < deadline:
+            time.sleep(0.5)
+        assert not job_pids(killed), f"orphaned jobs after {history}"
+        if process.returncode == 0:
+            break
+    assert process.returncode == 0, (
+        f"seed {seed}, {history}: " + (tmp_path / f"attempt{attempt}.log").read_text()[-3000:]
+    )
+    print(f"seed {seed}: {'; '.join(history)}; done after {attempt + 1} runs")
+    assert_runs_tell_the_truth(killed)
+    expected, got = (deterministic_outputs(f / "results") for f in (base, killed))
+    for key in expected:
+        if key in ("configurations", "points", "ik_nll"):
+            pd.testing.assert_frame_equal(got[key], expected[key], obj=key)
+        else:
+            assert got[key] == expected[key], (key, history)

@@ -108,9 +108,9 @@ def snakemake_processes_in(folder: str | Path) -> list[int]:
     return sorted(found)
 
 
-def orphan_jobs(folder: str | Path) -> list[int]:
+def job_processes_in(folder: str | Path) -> list[int]:
     """The pids of job processes (Snakemake ``script:`` jobs, run from .snakemake/scripts/)
-    working in ``folder``; called when no Snakemake works there, so they are orphans."""
+    working in ``folder``: orphans when no Snakemake works there."""
     target = Path(folder).resolve()
     found = []
     for entry in Path("/proc").iterdir():
@@ -267,7 +267,6 @@ def job_log(snakemake: Any) -> Iterator[logging.Logger]:
     except OSError as error:
         message = os_error_line(error, outputs)
         logger.error("%s", message)
-        logger.debug("", exc_info=True)
         line = f"{name}: {message}{where}"
     except Exception as error:
         logger.error("unexpected error\n%s", traceback.format_exc().rstrip())
@@ -304,8 +303,9 @@ def _record_interrupts() -> None:
             _interrupted.append(signal.Signals(signum).name)
             if callable(previous):
                 previous(signum, frame)
-            elif previous == signal.SIG_DFL and signum == signal.SIGINT:
-                raise KeyboardInterrupt
+            elif previous == signal.SIG_DFL:  # what the signal would have done: do it
+                signal.signal(signum, signal.SIG_DFL)
+                os.kill(os.getpid(), signum)
 
         handler._tdcr_records = True  # type: ignore[attr-defined]
         signal.signal(sig, handler)
@@ -436,9 +436,9 @@ def recover(folder: Path, snakemake: Sequence[str], say: Callable[[str], Any]) -
     )
     # the killed run's jobs end on their own (their watchdog); wait, then end any left
     deadline = time.monotonic() + GRACE_SECONDS + 5
-    while orphan_jobs(folder) and time.monotonic() < deadline:
+    while job_processes_in(folder) and time.monotonic() < deadline:
         time.sleep(0.5)
-    for pid in orphan_jobs(folder):
+    for pid in job_processes_in(folder):
         say(f"reproduce.sh: ending job process {pid}, left by the killed run")
         _kill_quietly(pid, signal.SIGKILL)
     done = subprocess.run([*snakemake, "--unlock"], stdout=subprocess.DEVNULL, check=False)
