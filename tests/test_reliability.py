@@ -438,6 +438,15 @@ with job_log(snakemake) as logger:
         with atomic_file(out, "wb") as handle:
             for _ in range(64):
                 handle.write(b"x" * 65536)
+    if kind == "log_full":  # something else fills the disk that holds the log
+        with open(out, "wb", buffering=0) as filler:
+            try:
+                while True:
+                    filler.write(b"x" * 4096)
+            except OSError:
+                pass
+        for i in range(2000):
+            logger.info("epoch %d", i)
     if kind == "unflushable":
         raise OSError(errno.ENOSPC, "No space left on device")
 """
@@ -498,6 +507,11 @@ def test_a_full_disk_is_one_line_in_the_job_log_and_leaves_nothing_partial(tmp_p
         assert line.startswith("ik: ") and "No space left on device" in line, line
         assert "No space left on device" in log.read_text()
         assert sorted(p.name for p in disk.iterdir()) == ["job.log"]  # no partial output
+        result, log, _ = failing_job(tmp_path, "log_full", folder=disk)
+        assert result.returncode != 0
+        assert result.stderr.splitlines() == [
+            f"ik: the job log {log} could not be written (No space left on device)"
+        ]
     finally:
         subprocess.run(["umount", str(disk)], check=True)
 

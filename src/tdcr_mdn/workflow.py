@@ -210,6 +210,16 @@ def interrupts_raise() -> Iterator[None]:
 # --- the jobs' context --------------------------------------------------------------------------
 
 
+class _LogFile(logging.StreamHandler):
+    """The job log's handler: a write the file system refuses (a full disk) is kept for
+    job_log to report in one line, not printed as a traceback."""
+
+    refused: BaseException | None = None
+
+    def handleError(self, record: logging.LogRecord) -> None:
+        self.refused = self.refused or sys.exc_info()[1]
+
+
 def _job_name(snakemake: Any) -> str:
     name = getattr(snakemake, "rule", "job")
     wildcards = getattr(snakemake, "wildcards", None)
@@ -245,8 +255,9 @@ def job_log(snakemake: Any) -> Iterator[logging.Logger]:
     except OSError as error:
         raise SystemExit(f"{name}: cannot write the job log {os_error_line(error)}") from None
     logger = logging.getLogger(f"tdcr_mdn.{getattr(snakemake, 'rule', 'job')}")
-    logger.handlers[:] = [logging.StreamHandler(handle)]
-    logger.handlers[0].setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+    to_log = _LogFile(handle)
+    to_log.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+    logger.handlers[:] = [to_log]
     logger.setLevel(logging.INFO)
     logger.propagate = False
     where = f"; see {log_path}" if log_path else ""
@@ -273,13 +284,16 @@ def job_log(snakemake: Any) -> Iterator[logging.Logger]:
         line = f"{name}: unexpected {type(error).__name__}: {error}".splitlines()[0]
         line += where
     finally:
+        refused = to_log.refused
         if handle is not console:
             try:
                 handle.close()
-            except OSError as error:  # a full disk fails the last flush: say so, not hide it
-                line = (line or f"{name}: the job's work is done") + (
-                    f"; the job log {log_path} is incomplete ({error.strerror})"
-                )
+            except OSError as error:  # a full disk fails the last flush
+                refused = refused or error
+        if refused is not None:  # say so, not hide it
+            why = getattr(refused, "strerror", None) or refused
+            problem = f"the job log {log_path} could not be written ({why})"
+            line = f"{line}; {problem}" if line else f"{name}: {problem}"
     if line is not None:
         raise SystemExit(line)
 
