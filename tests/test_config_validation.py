@@ -239,8 +239,26 @@ def _nan_robot(tmp_path: Path) -> dict:
             {"train": {"validation_fraction": [0.2, 0.99]}},
             "train.validation_fraction: 0.99 of 15 training configurations leaves none",
         ),
+        (
+            {
+                "simulation": {"grid": {"levels": 4}},
+                "train": {
+                    "points_per_configuration": 16384,
+                    "batch_configurations": 4096,
+                    "components": [1, 100],
+                },
+            },
+            "train (default): 45 configurations x 16384 points x 100 components = 7.37e+07",
+        ),
     ],
-    ids=["open-mesh", "nan-learning-rate", "crop-min-above-max", "nan-spec", "validation-split"],
+    ids=[
+        "open-mesh",
+        "nan-learning-rate",
+        "crop-min-above-max",
+        "nan-spec",
+        "validation-split",
+        "training-memory",
+    ],
 )
 def test_start_up_stops_with_one_line(tmp_path, overlay, message):
     """The issue's cases through Snakemake (a dry run, seconds): the status is not 0, the

@@ -101,17 +101,32 @@ if PLANNING_MESH is not None:
         stop(f"planning.environment.mesh: {PLANNING_MESH} is not a file")
 
 
+# point-component densities in one training pass at most: about 130 bytes each with the
+# gradient (measured on the CPU build), so 2e7 is about 2.6 GB, within the train job's mem_mb
+MAX_POINT_COMPONENTS = 2e7
+
+
 def _check_stage_settings():
     """What the stages after the sweep would reject, checked now with the libraries' own checks:
     the dataset's split leaves every set non-empty, the planning environment (the mesh, or the
     generated cavity) loads with the base in free space, start and goal lie within the tendon
     limits, and the IK settings hold together."""
-    train_share = split_configurations(
+    split = split_configurations(
         np.arange(N_CONFIGURATIONS), config["ingest"]["test_fraction"], config["seed"]
     )
-    n_train = int(np.count_nonzero(train_share == "train"))
-    for settings in SWEEP.values():
-        validation_split(n_train, settings["validation_fraction"], config["seed"])
+    n_train = int(np.count_nonzero(split == "train"))
+    for name, settings in SWEEP.items():
+        fit, held = validation_split(n_train, settings["validation_fraction"], config["seed"])
+        # a step holds (configurations x points x K) densities, the validation pass all of its
+        # configurations at once
+        rows = max(min(settings["batch_configurations"], len(fit)), len(held))
+        pairs = rows * settings["points_per_configuration"] * max(COMPONENTS)
+        if pairs > MAX_POINT_COMPONENTS:
+            raise TdcrError(
+                f"train ({name}): {rows} configurations x {settings['points_per_configuration']}"
+                f" points x {max(COMPONENTS)} components = {pairs:.3g} densities in one pass, "
+                f"more than {MAX_POINT_COMPONENTS:.0e} (about 130 bytes each in training)"
+            )
     planning = config["planning"]
     environment_from_config(planning, PLANNING_MESH)
     check_endpoints(planning, _spec.displacement_limits)
