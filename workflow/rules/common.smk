@@ -108,9 +108,9 @@ MAX_POINT_COMPONENTS = 2e7
 
 def _check_stage_settings():
     """What the stages after the sweep would reject, checked now with the libraries' own checks:
-    the dataset's split leaves every set non-empty, the planning environment (the mesh, or the
-    generated cavity) loads with the base in free space, start and goal lie within the tendon
-    limits, and the IK settings hold together."""
+    the dataset's split leaves every set non-empty, a training pass fits in memory, the
+    planning environment (the mesh, or the generated cavity) loads with the base in free space,
+    start and goal lie within the tendon limits, and the IK settings hold together."""
     split = split_configurations(
         np.arange(N_CONFIGURATIONS), config["ingest"]["test_fraction"], config["seed"]
     )
