@@ -241,14 +241,26 @@ def _nan_robot(tmp_path: Path) -> dict:
         ),
         (
             {
-                "simulation": {"grid": {"levels": 4}},
                 "train": {
                     "points_per_configuration": 16384,
                     "batch_configurations": 4096,
                     "components": [1, 100],
                 },
             },
-            "train (default): 45 configurations x 16384 points x 100 components = 7.37e+07",
+            "train (default): points_per_configuration x batch_configurations x components = "
+            "6710886400 is over 8388608",
+        ),
+        (
+            {
+                "train": {
+                    "points_per_configuration": 16384,
+                    "batch_configurations": 1,
+                    "validation_fraction": 0.5,
+                    "components": [1, 100],
+                },
+            },
+            "train (default): the validation pass holds 8 configurations x 16384 points x 100 "
+            "components = 13107200 densities, more than 8388608",
         ),
     ],
     ids=[
@@ -257,7 +269,8 @@ def _nan_robot(tmp_path: Path) -> dict:
         "crop-min-above-max",
         "nan-spec",
         "validation-split",
-        "training-memory",
+        "training-step-memory",
+        "validation-pass-memory",
     ],
 )
 def test_start_up_stops_with_one_line(tmp_path, overlay, message):

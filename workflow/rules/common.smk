@@ -13,6 +13,7 @@ from tdcr_mdn.ik import IKSettings
 from tdcr_mdn.ingest.dataset import split_configurations
 from tdcr_mdn.mdn.data import validation_split
 from tdcr_mdn.mdn.sweep import components_list, expand_sweep
+from tdcr_mdn.mdn.train import MAX_STEP_ELEMENTS, TrainSettings
 from tdcr_mdn.planning.config import check_endpoints, environment_from_config, planning_settings
 from tdcr_mdn.robot import CosseratRod, load_robot_spec
 from tdcr_mdn.schema import load_schema, typed_command_line_values, validate
@@ -101,14 +102,10 @@ if PLANNING_MESH is not None:
         stop(f"planning.environment.mesh: {PLANNING_MESH} is not a file")
 
 
-# point-component densities in one training pass at most: about 130 bytes each with the
-# gradient (measured on the CPU build), so 2e7 is about 2.6 GB, within the train job's mem_mb
-MAX_POINT_COMPONENTS = 2e7
-
-
 def _check_stage_settings():
     """What the stages after the sweep would reject, checked now with the libraries' own checks:
-    the dataset's split leaves every set non-empty, a training pass fits in memory, the
+    the dataset's split leaves every set non-empty, every combination of the sweep is valid
+    training settings whose passes fit in memory, the
     planning environment (the mesh, or the generated cavity) loads with the base in free space,
     start and goal lie within the tendon limits, and the IK settings hold together."""
     split = split_configurations(
@@ -116,16 +113,21 @@ def _check_stage_settings():
     )
     n_train = int(np.count_nonzero(split == "train"))
     for name, settings in SWEEP.items():
-        fit, held = validation_split(n_train, settings["validation_fraction"], config["seed"])
-        # a step holds (configurations x points x K) densities, the validation pass all of its
-        # configurations at once
-        rows = max(min(settings["batch_configurations"], len(fit)), len(held))
-        pairs = rows * settings["points_per_configuration"] * max(COMPONENTS)
-        if pairs > MAX_POINT_COMPONENTS:
+        # the library's own bounds, at the sweep's largest K (a training step's memory)
+        try:
+            TrainSettings(components=max(COMPONENTS), seed=config["seed"], **settings)
+        except TdcrError as error:
+            raise TdcrError(f"train ({name}): {error}") from None
+        _, held = validation_split(n_train, settings["validation_fraction"], config["seed"])
+        # the validation pass holds all of its configurations at once (without gradients,
+        # so the training step's bound is a safe one for it)
+        pairs = len(held) * settings["points_per_configuration"] * max(COMPONENTS)
+        if pairs > MAX_STEP_ELEMENTS:
             raise TdcrError(
-                f"train ({name}): {rows} configurations x {settings['points_per_configuration']}"
-                f" points x {max(COMPONENTS)} components = {pairs:.3g} densities in one pass, "
-                f"more than {MAX_POINT_COMPONENTS:.0e} (about 130 bytes each in training)"
+                f"train ({name}): the validation pass holds {len(held)} configurations x "
+                f"{settings['points_per_configuration']} points x {max(COMPONENTS)} components"
+                f" = {pairs} densities, more than {MAX_STEP_ELEMENTS}; lower "
+                "train.validation_fraction or train.points_per_configuration"
             )
     planning = config["planning"]
     environment_from_config(planning, PLANNING_MESH)
