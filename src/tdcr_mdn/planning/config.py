@@ -6,7 +6,6 @@ from typing import Any
 
 import numpy as np
 
-from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.planning.environment import (
     CavitySettings,
     Environment,
@@ -14,6 +13,7 @@ from tdcr_mdn.planning.environment import (
     load_environment,
 )
 from tdcr_mdn.planning.optimise import OptimisationSettings
+from tdcr_mdn.planning.prm import check_endpoint_limits
 from tdcr_mdn.planning.stage import PlanningSettings
 
 
@@ -32,15 +32,7 @@ def check_endpoints(section: dict[str, Any], limits: np.ndarray) -> None:
     """TdcrError unless the section's start and goal each hold one displacement per tendon
     within the (M, 2) limits, m (whether they are in free space needs the trained model)."""
     for name in ("start", "goal"):
-        q = np.asarray(section[name], dtype=float)
-        if q.shape != (len(limits),):
-            raise TdcrError(f"planning.{name}: expected {len(limits)} displacements, got {q.size}")
-        outside = np.flatnonzero((q < limits[:, 0]) | (q > limits[:, 1]))
-        if outside.size:
-            i = int(outside[0])
-            raise TdcrError(
-                f"planning.{name}: d{i + 1} = {q[i]} m is outside its limits {limits[i].tolist()}"
-            )
+        check_endpoint_limits(name, section[name], limits)
 
 
 def planning_settings(section: dict[str, Any], seed: int) -> PlanningSettings:

@@ -78,17 +78,25 @@ class Roadmap:
     length_m: float
 
 
-def check_endpoint(checker: ValidityChecker, name: str, configuration: np.ndarray) -> None:
-    limits = checker.limits
+def check_endpoint_limits(name: str, configuration: np.ndarray, limits: np.ndarray) -> np.ndarray:
+    """planning.<name> as an (M,) array of displacements (m) within the (M, 2) limits, or
+    TdcrError naming the first tendon outside them."""
     q = np.asarray(configuration, dtype=float)
     if q.shape != (limits.shape[0],):
         raise TdcrError(f"planning.{name}: expected {limits.shape[0]} displacements, got {q.size}")
-    outside = np.flatnonzero((q < limits[:, 0]) | (q > limits[:, 1]))
+    outside = np.flatnonzero(~((q >= limits[:, 0]) & (q <= limits[:, 1])))  # NaN is outside
     if outside.size:
         i = int(outside[0])
         raise TdcrError(
             f"planning.{name}: d{i + 1} = {q[i]} m is outside its limits {limits[i].tolist()}"
         )
+    return q
+
+
+def check_endpoint(checker: ValidityChecker, name: str, configuration: np.ndarray) -> None:
+    """TdcrError unless planning.<name> lies within the model's limits and every component
+    mean of its mixture in free space."""
+    q = check_endpoint_limits(name, configuration, checker.limits)
     bad = checker.invalid_components(q)
     if bad:
         raise TdcrError(
