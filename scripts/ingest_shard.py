@@ -24,5 +24,5 @@ with job_log(snakemake) as log:
         stats.points_dropped_by_crop,
     )
     with atomic_file(snakemake.output.points, "wb") as handle:
-        points.to_parquet(handle, index=False)
+        points.to_parquet(handle, index=False, write_page_checksum=True)
     write_json(snakemake.output.stats, {"shard": shard, **dataclasses.asdict(stats)})
