@@ -501,10 +501,10 @@ def test_a_full_disk_is_one_line_in_the_job_log_and_leaves_nothing_partial(tmp_p
     if mounted.returncode != 0:
         pytest.skip(f"cannot mount a 1 MiB tmpfs: {mounted.stderr.decode().strip()}")
     try:
-        result, log, _ = failing_job(tmp_path, "full", folder=disk)
+        result, log, out = failing_job(tmp_path, "full", folder=disk)
         assert result.returncode != 0
         [line] = result.stderr.splitlines()
-        assert line.startswith("ik: ") and "No space left on device" in line, line
+        assert line == f"ik: {out}: cannot write (No space left on device)", line
         assert "No space left on device" in log.read_text()
         assert sorted(p.name for p in disk.iterdir()) == ["job.log"]  # no partial output
         result, log, _ = failing_job(tmp_path, "log_full", folder=disk)
@@ -598,8 +598,9 @@ def assert_runs_tell_the_truth(folder: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.reliability
 def test_the_small_run_killed_at_random_points_ends_as_an_uninterrupted_one(tmp_path):
-    """Run by hand: .venv/bin/python -m pytest tests/test_reliability.py -m slow -s
+    """Run by hand: ./test.sh -m reliability -s
     (about 6 minutes on 2 cores; TDCR_RELIABILITY_SEED picks the kills)."""
     seed = int(os.environ.get("TDCR_RELIABILITY_SEED", "19"))
     chance = random.Random(seed)

@@ -9,6 +9,7 @@ to create or rename an output (permissions, a read-only disk) becomes a one-line
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import shutil
@@ -20,6 +21,8 @@ from typing import IO, Any
 import numpy as np
 
 from tdcr_mdn.errors import TdcrError
+
+_DISK_FULL = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
 
 
 def _umask() -> int:
@@ -52,6 +55,12 @@ def atomic_file(path: str | Path, mode: str = "w") -> Iterator[IO]:
             os.replace(tmp, path)
         except OSError as error:
             raise cannot_write(path, error) from None
+    except OSError as error:
+        Path(tmp).unlink(missing_ok=True)
+        # a full disk while the block writes: the error names no file, but it is this one's
+        if error.errno in _DISK_FULL and not error.filename:
+            raise cannot_write(path, error) from None
+        raise
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
