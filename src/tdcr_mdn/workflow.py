@@ -92,25 +92,9 @@ def snakemake_ancestor(pid: int | None = None) -> int | None:
     return None
 
 
-def snakemake_processes_in(folder: str | Path) -> list[int]:
-    """The pids of Snakemake processes (other than this one) working in ``folder``."""
-    target = Path(folder).resolve()
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            cwd = Path(os.readlink(entry / "cwd"))
-        except OSError:
-            continue
-        if cwd == target and _is_snakemake(int(entry.name)):
-            found.append(int(entry.name))
-    return sorted(found)
-
-
-def job_processes_in(folder: str | Path) -> list[int]:
-    """The pids of job processes (Snakemake ``script:`` jobs, run from .snakemake/scripts/)
-    working in ``folder``: orphans when no Snakemake works there."""
+def _processes_in(folder: str | Path, wanted: Callable[[int, list[str]], bool]) -> list[int]:
+    """The pids of processes (other than this one) working in ``folder`` for which
+    ``wanted(pid, argv)`` holds."""
     target = Path(folder).resolve()
     found = []
     for entry in Path("/proc").iterdir():
@@ -121,9 +105,22 @@ def job_processes_in(folder: str | Path) -> list[int]:
             argv = (entry / "cmdline").read_bytes().decode(errors="replace").split("\0")
         except OSError:
             continue
-        if cwd == target and any("/.snakemake/scripts/" in a for a in argv[:3]):
+        if cwd == target and wanted(int(entry.name), argv):
             found.append(int(entry.name))
     return sorted(found)
+
+
+def snakemake_processes_in(folder: str | Path) -> list[int]:
+    """The pids of Snakemake processes (other than this one) working in ``folder``."""
+    return _processes_in(folder, lambda pid, argv: _is_snakemake(pid))
+
+
+def job_processes_in(folder: str | Path) -> list[int]:
+    """The pids of job processes (Snakemake ``script:`` jobs, run from .snakemake/scripts/)
+    working in ``folder``: orphans when no Snakemake works there."""
+    return _processes_in(
+        folder, lambda pid, argv: any("/.snakemake/scripts/" in a for a in argv[:3])
+    )
 
 
 def _descendants(pid: int) -> list[int]:
