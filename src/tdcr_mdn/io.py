@@ -152,9 +152,10 @@ def write_text(path: str | Path, text: str) -> None:
         handle.write(text)
 
 
-def write_json(path: str | Path, data: Any) -> None:
-    """Write data as indented JSON, atomically."""
-    write_text(path, json.dumps(data, indent=1) + "\n")
+def write_json(path: str | Path, data: Any, allow_nan: bool = True) -> None:
+    """Write data as indented JSON, atomically; ``allow_nan=False``: a NaN or infinity is a
+    ValueError (JSON has no such number: write null)."""
+    write_text(path, json.dumps(data, indent=1, allow_nan=allow_nan) + "\n")
 
 
 def write_ply(path: str | Path, points: np.ndarray) -> None:

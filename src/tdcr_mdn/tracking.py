@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from tdcr_mdn.errors import TdcrError
-from tdcr_mdn.workflow import process_start
+from tdcr_mdn.workflow.processes import process_start
 
 T = TypeVar("T")
 DEFAULT_URI = "sqlite:///results/mlflow.db"
