@@ -1,7 +1,6 @@
 # Shared by every stage: config validation at start-up, paths, and the robot spec.
 
 import sys
-from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +9,7 @@ from snakemake.utils import min_version
 from tdcr_mdn.capture.protocol import offgrid_from_config
 from tdcr_mdn.capture.simulate import settings_from_config
 from tdcr_mdn.errors import TdcrError
-from tdcr_mdn.ik import IKSettings
+from tdcr_mdn.ik import IKStageSettings
 from tdcr_mdn.ingest.dataset import split_configurations
 from tdcr_mdn.mdn.data import validation_split
 from tdcr_mdn.mdn.sweep import components_list, expand_sweep, model_seeds
@@ -139,8 +138,7 @@ def _check_stage_settings():
     support_cap = config["simulation"]["grid"]["max_total_pull"]
     check_endpoints(planning, _spec.displacement_limits, support_cap)
     planning_settings(planning, config["seed"], support_cap)
-    names = {f.name for f in fields(IKSettings)}
-    IKSettings(**{k: v for k, v in config["ik"].items() if k in names}, seed=config["seed"])
+    IKStageSettings.from_config(config["ik"], config["seed"], support_cap)
 
 
 try:

@@ -8,7 +8,7 @@
 - :mod:`~tdcr_mdn.ik.baselines`: the nearest training configuration, the simulated robot and
   its tip-only IK, Chamfer and geometric errors;
 - :mod:`~tdcr_mdn.ik.stage`: the evaluation over a split, its summaries, the timing of the
-  compiled path beside the reference.
+  compiled path beside the reference, and the stage (:class:`IKStageSettings`, :func:`run_ik`).
 
 The public names are re-exported here: ``from tdcr_mdn.ik import LikelihoodIK``.
 """
@@ -23,8 +23,12 @@ from tdcr_mdn.ik.baselines import (
 from tdcr_mdn.ik.clouds import check_cloud, read_cloud
 from tdcr_mdn.ik.solver import IKSettings, IKSolution, LikelihoodIK
 from tdcr_mdn.ik.stage import (
+    IKOutputs,
+    IKStageSettings,
     compare_solve_times,
     evaluate_ik,
+    ik_metrics,
+    run_ik,
     summarise_ik,
     summarise_splits,
 )
@@ -39,8 +43,10 @@ __all__ = [
     "BOUNDARY_TOLERANCE",
     "MAX_SUPPORT_BATCHES",
     "MAX_SUPPORT_TENDONS",
+    "IKOutputs",
     "IKSettings",
     "IKSolution",
+    "IKStageSettings",
     "LikelihoodIK",
     "NearestTraining",
     "SimulatedRobot",
@@ -51,7 +57,9 @@ __all__ = [
     "compare_solve_times",
     "evaluate_ik",
     "geometric_errors",
+    "ik_metrics",
     "read_cloud",
+    "run_ik",
     "summarise_ik",
     "summarise_splits",
 ]

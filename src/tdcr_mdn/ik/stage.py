@@ -1,14 +1,18 @@
 """The IK stage's evaluation: Eq. 11 on every configuration of a split against the baselines
 (:func:`evaluate_ik`, one row per case), the summaries per split (:func:`summarise_ik`,
-:func:`summarise_splits`), and the compiled path timed beside torch's reference on the same
-cases (:func:`compare_solve_times`).
+:func:`summarise_splits`), the compiled path timed beside torch's reference on the same
+cases (:func:`compare_solve_times`), and the stage itself: its settings
+(:meth:`IKStageSettings.from_config`) and :func:`run_ik`, which returns what rule ik writes.
 """
 
 from __future__ import annotations
 
+import json
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -276,3 +280,143 @@ def compare_solve_times(
         float(np.linalg.norm(a.displacements - b.displacements)) for a, b in pairs
     )
     return result
+
+
+@dataclass(frozen=True)
+class IKStageSettings:
+    """The config's ``ik`` section: the solver's settings (``solver``), how many configurations
+    of each split to solve (``cases``, None: all), the GMM samples of Fig. 9
+    (``fig9_samples``), the cases timed compiled against torch's reference
+    (``timing_cases``), the nearest-training baseline's points and shortlist, and the data's
+    support cap on the total pull (``max_total_pull``, m; the collection's
+    simulation.grid.max_total_pull)."""
+
+    solver: IKSettings
+    cases: int | None
+    fig9_samples: int
+    timing_cases: int
+    nearest_points: int
+    nearest_shortlist: int
+    max_total_pull: float | None
+
+    @classmethod
+    def from_config(
+        cls, section: dict[str, Any], seed: int, max_total_pull: float | None
+    ) -> IKStageSettings:
+        stage = {"cases", "fig9_samples", "timing_cases", "nearest_points", "nearest_shortlist"}
+        solver = IKSettings(**{k: v for k, v in section.items() if k not in stage}, seed=seed)
+        return cls(solver, **{k: section[k] for k in sorted(stage)}, max_total_pull=max_total_pull)
+
+
+@dataclass
+class IKOutputs:
+    """What the IK stage writes: one row per case (cases.csv), the summary (summary.json) and
+    the metrics of the MLflow parent run."""
+
+    cases: Any  # pandas.DataFrame
+    summary: dict[str, Any]
+    metrics: dict[str, float]
+
+
+def ik_metrics(summary: dict[str, Any]) -> dict[str, float]:
+    """The MLflow metrics of an IK summary: ``ik.*`` for the test split, ``ik.offgrid.*`` for
+    the off-grid one, and the compiled path's and the reference's median solve times."""
+    metrics: dict[str, float] = {}
+    for split, entry in summary["splits"].items():
+        prefix = "ik" if split == "test" else f"ik.{split}"
+        metrics |= {
+            f"{prefix}.{method}.{key}": value
+            for method, values in entry["methods"].items()
+            for key, value in values.items()
+        }
+        metrics |= {f"{prefix}.solve_ms_{k}": v for k, v in entry["ik_ms"].items()}
+        if "ik_on_boundary_fraction" in entry:
+            metrics[f"{prefix}.on_boundary_fraction"] = entry["ik_on_boundary_fraction"]
+    for path in ("compiled", "reference"):
+        if path in summary["timing"]:
+            metrics[f"ik.timing.{path}_median_ms"] = summary["timing"][path]["median_ms"]
+    return metrics
+
+
+def run_ik(
+    settings: IKStageSettings,
+    model: TrainedModel,
+    dataset: str | Path,
+    simulated: tuple[SimulatedRobot, dict[int, SimulatedTruth]] | None,
+    fig8: str | Path,
+    fig9: str | Path,
+    workers: int = 1,
+    log: logging.Logger | None = None,
+) -> IKOutputs:
+    """The IK stage: Eq. 11 on the test and off-grid configurations of the dataset folder
+    ``dataset`` (where it holds an off-grid split) against the baselines, inside the data's
+    support; the compiled path timed beside torch's reference; Figs. 8 and 9 drawn at ``fig8``
+    and ``fig9``. ``simulated``: the simulated robot and its recorded truth, for the geometric
+    errors of the robot driven to the answers (None for a recorded raw directory)."""
+    import pandas as pd
+
+    from tdcr_mdn.figures.ik import plot_fig8, plot_fig9
+    from tdcr_mdn.mdn.data import load_split, robot_limits
+    from tdcr_mdn.mdn.train import check_tendons
+
+    log = log or logging.getLogger(__name__)
+    solver = settings.solver
+    train, metadata = load_split(dataset, "train")
+    check_tendons(model, metadata["n_tendons"], str(Path(dataset) / "dataset.json"))
+    support = Support(robot_limits(metadata), settings.max_total_pull)
+    splits = {"test": load_split(dataset, "test")[0]}
+    if metadata.get("split", {}).get("offgrid", 0) > 0:
+        splits["offgrid"] = load_split(dataset, "offgrid")[0]
+    else:
+        log.info("the dataset has no off-grid split: IK on the test split only")
+    if settings.cases is not None:
+        splits = {k: v.subset(np.arange(min(settings.cases, len(v)))) for k, v in splits.items()}
+    robot, truth = simulated if simulated is not None else (None, None)
+    if simulated is None:
+        log.info("no simulator truth (a recorded raw directory): geometric errors not computed")
+    nearest_options = {
+        "nearest_points": settings.nearest_points,
+        "nearest_shortlist": settings.nearest_shortlist,
+    }
+    nearest = NearestTraining(
+        train, settings.nearest_points, settings.nearest_shortlist, solver.seed
+    )
+    rows = []
+    for split, data in splits.items():
+        log.info("IK on %d %s configurations, %s, %s", len(data), split, solver, support)
+        rows += evaluate_ik(
+            model,
+            data,
+            train,
+            solver,
+            robot,
+            truth,
+            **nearest_options,
+            workers=workers,
+            progress=log.info,
+            support=support,
+            split=split,
+            nearest=nearest,
+        )
+    # the compiled path and torch's reference timed once on the same test cases, in this process
+    timing = compare_solve_times(model, splits["test"], solver, support, settings.timing_cases)
+    log.info("IK solve times, compiled beside torch's reference: %s", json.dumps(timing))
+    table = pd.DataFrame(rows)
+    summary = summarise_splits(rows)
+    summary["timing"] = timing
+    summary["settings"] = solver.__dict__ | nearest_options
+    summary["support"] = {
+        "limits_m": support.limits.tolist(),
+        "max_total_pull_m": support.max_total_pull,
+    }
+    summary["fig9_cases"] = plot_fig9(
+        model,
+        splits["test"],
+        table[table["split"] == "test"],
+        fig9,
+        settings.fig9_samples,
+        solver.seed,
+    )
+    plot_fig8(table, fig8)
+    log.info("summary: %s", json.dumps(summary["splits"], indent=1))
+    return IKOutputs(table, summary, ik_metrics(summary))
