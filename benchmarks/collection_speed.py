@@ -26,7 +26,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
 from tdcr_mdn.capture import camera as camera_module  # noqa: E402
 from tdcr_mdn.capture import scene as scene_module  # noqa: E402
 from tdcr_mdn.capture import simulate  # noqa: E402
-from tdcr_mdn.capture.bag import RealSenseBagWriter  # noqa: E402
+from tdcr_mdn.capture.bag_writer import RealSenseBagWriter  # noqa: E402
 from tdcr_mdn.capture.protocol import plan_captures  # noqa: E402
 from tdcr_mdn.robot import CosseratRod, load_robot_spec  # noqa: E402
 from tdcr_mdn.robot.stochastic import StochasticRobot  # noqa: E402

@@ -5,7 +5,8 @@ import json
 from pathlib import Path
 
 from tdcr_mdn.io import write_text
-from tdcr_mdn.report import ReportInputs, gather, render
+from tdcr_mdn.report.inputs import ReportInputs, gather
+from tdcr_mdn.report.page import render
 from tdcr_mdn.tracking import Tracker
 from tdcr_mdn.workflow import job_log
 
@@ -38,6 +39,7 @@ with job_log(snakemake) as log:
         calibration=Path(i.calibration),
         figures={k: Path(v) for k, v in figures.items()},
         benchmarks=Path(snakemake.params.benchmarks),
+        snakefile=Path(snakemake.params.repo) / "Snakefile",
     )
     values = gather(inputs)
     page = render(

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from tdcr_mdn.capture.bag import StreamIntrinsics
+from tdcr_mdn.capture.realsense import StreamIntrinsics
 from tdcr_mdn.native import import_pyrealsense2
 
 # The scene of scene_depth (camera optical frame, m): a sphere, and behind it a plane

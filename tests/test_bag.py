@@ -12,15 +12,10 @@ import lz4.frame
 import numpy as np
 import pytest
 
-from tdcr_mdn.capture.bag import (
-    DISTORTION_MODELS,
-    MESSAGE_DEFINITIONS,
-    DepthFrame,
-    RealSenseBagWriter,
-    StreamIntrinsics,
-    read_depth_frames,
-    ros_md5sum,
-)
+from tdcr_mdn.capture.bag_writer import RealSenseBagWriter
+from tdcr_mdn.capture.playback import read_depth_frames
+from tdcr_mdn.capture.realsense import DISTORTION_MODELS, DepthFrame, StreamIntrinsics
+from tdcr_mdn.capture.rosbag1 import MESSAGE_DEFINITIONS, ros_md5sum
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.native import import_open3d, import_pyrealsense2
 

@@ -33,13 +33,10 @@ from librealsense_recorder import (
 )
 from scipy.spatial.transform import Rotation
 
-from tdcr_mdn.capture.bag import (
-    DISTORTION_MODELS,
-    RealSenseBagWriter,
-    StreamIntrinsics,
-    read_depth_frames,
-)
+from tdcr_mdn.capture.bag_writer import RealSenseBagWriter
+from tdcr_mdn.capture.playback import read_depth_frames
 from tdcr_mdn.capture.raw import CameraRecord
+from tdcr_mdn.capture.realsense import DISTORTION_MODELS, StreamIntrinsics
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.ingest.pointcloud import (
     BoundingBox,

@@ -11,9 +11,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from tdcr_mdn.capture.bag import RealSenseBagWriter, StreamIntrinsics
+from tdcr_mdn.capture.bag_writer import RealSenseBagWriter
 from tdcr_mdn.capture.camera import CameraModel, DepthNoise, VirtualCamera, look_at_transform
 from tdcr_mdn.capture.raw import CameraRecord, read_captures_csv, write_captures_csv
+from tdcr_mdn.capture.realsense import StreamIntrinsics
 from tdcr_mdn.capture.scene import Mesh, surroundings
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.ingest.dataset import (

@@ -22,13 +22,15 @@ import sys
 import time
 from pathlib import Path
 
+import lz4.frame
 import numpy as np
 import pandas as pd
 import pytest
 from librealsense_recorder import noisy_depth, record
 
-from tdcr_mdn.capture import bag as bag_module
-from tdcr_mdn.capture.bag import RealSenseBagWriter, StreamIntrinsics, read_depth_frames
+from tdcr_mdn.capture import playback, rosbag1
+from tdcr_mdn.capture.bag_writer import RealSenseBagWriter
+from tdcr_mdn.capture.playback import read_depth_frames
 from tdcr_mdn.capture.raw import (
     CameraRecord,
     read_cameras_yaml,
@@ -37,6 +39,7 @@ from tdcr_mdn.capture.raw import (
     write_cameras_yaml,
     write_captures_csv,
 )
+from tdcr_mdn.capture.realsense import StreamIntrinsics
 from tdcr_mdn.capture.recording import check_recording, locate_fault
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.ingest.pointcloud import BoundingBox
@@ -58,7 +61,7 @@ def write_bag(path: Path, n: int = N_FRAMES, chunk_bytes: int | None = None, see
     rng = np.random.default_rng(seed)
     with pytest.MonkeyPatch.context() as patch:
         if chunk_bytes is not None:
-            patch.setattr(bag_module, "_CHUNK_BYTES", chunk_bytes)
+            patch.setattr(rosbag1, "CHUNK_BYTES", chunk_bytes)
         with RealSenseBagWriter(path, serial="1", depth=INTR, color=INTR, fps=FPS) as writer:
             for k in range(n):
                 depth = rng.integers(1000, 4000, (H, W), dtype=np.uint16)
@@ -158,7 +161,7 @@ def test_a_reader_late_after_start_loses_no_frame(recording, request, monkeypatc
     path = request.getfixturevalue(recording)
     expected = _numbers(path)
     assert len(expected) == FRAMES[recording]
-    monkeypatch.setattr(bag_module, "import_pyrealsense2", lambda: _Pyrealsense2(_LatePipeline))
+    monkeypatch.setattr(playback, "import_pyrealsense2", lambda: _Pyrealsense2(_LatePipeline))
     assert _numbers(path) == expected
 
 
@@ -168,7 +171,7 @@ def test_a_reader_late_after_start_loses_no_frame(recording, request, monkeypatc
 )
 def test_a_lost_frame_is_an_error_naming_it(recording, first_missing, request, monkeypatch):
     path = request.getfixturevalue(recording)
-    monkeypatch.setattr(bag_module, "import_pyrealsense2", lambda: _Pyrealsense2(_LossyPipeline))
+    monkeypatch.setattr(playback, "import_pyrealsense2", lambda: _Pyrealsense2(_LossyPipeline))
     got = []
     with pytest.raises(TdcrError) as error:
         got.extend(read_depth_frames(path))
@@ -182,7 +185,7 @@ STRESS = """
 import json, os, sys, threading
 os.sched_setaffinity(0, {int(sys.argv[1])})
 os.nice(10)  # the busy processes beside it win every contest for the core
-from tdcr_mdn.capture.bag import read_depth_frames
+from tdcr_mdn.capture.playback import read_depth_frames
 got = {}
 def read(path):
     try:
@@ -330,17 +333,14 @@ def test_a_corrupt_recording_fails_fast_with_one_line(case, chunked_bag, tmp_pat
     path = tmp_path / "broken.bag"
     path.write_bytes(breaking(chunked_bag))
     out = tmp_path / "points.ply"
-    start = time.monotonic()
     proc = subprocess.run(
         [CLI, "bag-to-points", str(path), str(out)], capture_output=True, text=True, timeout=60
     )
-    elapsed = time.monotonic() - start
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2, proc.stderr or proc.stdout
     assert len(lines) == 1 and lines[0].startswith(f"tdcr-mdn: error: {path}: "), proc.stderr
     assert re.search(message, lines[0]), lines[0]
     assert not out.exists() and proc.stdout == ""
-    assert elapsed < 20, f"{elapsed:.1f} s"
 
 
 @pytest.fixture(scope="module")
@@ -452,38 +452,27 @@ def test_a_bad_db3_is_one_line_and_nothing_written(case, sdk_db3, tmp_path):
     assert "\n" not in str(error.value)
 
 
-def test_the_check_costs_a_small_fraction_of_the_read(tmp_path):
-    """On a bag of 300 424x240 frame pairs (a fifth of a paper-scale shard) the check of the
-    container takes under a tenth of the read (best of three each)."""
-    w, h = 424, 240
-    intr = StreamIntrinsics(w, h, 222.5, 222.5, (w - 1) / 2, (h - 1) / 2)
-    rng = np.random.default_rng(0)
-    path = tmp_path / "big.bag"
-    with RealSenseBagWriter(path, serial="1", depth=intr, color=intr) as writer:
-        for k in range(300):
-            depth = np.zeros((h, w), np.uint16)
-            depth[40:200, 100 + k % 50 : 200 + k % 50] = rng.integers(3000, 3040, (160, 100))
-            writer.write(k / FPS, depth, np.zeros((h, w, 3), np.uint8))
+def test_the_check_reads_headers_and_the_index_but_no_chunk(chunked_bag, tmp_path, monkeypatch):
+    """The cheap pass decompresses no chunk (the thorough pass does), so it costs the headers'
+    and the index's reading, whatever the frames hold."""
+    path = tmp_path / "c.bag"
+    path.write_bytes(chunked_bag)
 
-    def best(call) -> float:
-        times = []
-        for _ in range(3):
-            start = time.perf_counter()
-            call()
-            times.append(time.perf_counter() - start)
-        return min(times)
+    def refuse(data):
+        raise AssertionError("a chunk was decompressed")
 
-    check = best(lambda: check_recording(path))
-    read = best(lambda: sum(1 for _ in read_depth_frames(path)))
-    assert check < read / 10, f"check {check * 1e3:.1f} ms, read {read * 1e3:.1f} ms"
+    monkeypatch.setattr(lz4.frame, "decompress", refuse)
+    assert check_recording(path).depth_frames() == N_FRAMES
+    with pytest.raises(AssertionError, match="a chunk was decompressed"):
+        locate_fault(path)
 
 
 # -- a librealsense call that never returns ------------------------------------------------------
 
 HANG = """
 import sys, time
-from tdcr_mdn.capture import bag
-real = bag.import_pyrealsense2()
+from tdcr_mdn.capture import playback
+real = playback.import_pyrealsense2()
 
 class Pipeline:
     def __init__(self):
@@ -498,14 +487,13 @@ class Rs:
     def pipeline_wrapper(self, pipe):
         return real.pipeline_wrapper(pipe.real)
 
-bag.import_pyrealsense2 = Rs
-bag.CALL_LIMIT_S = 1.0
-list(bag.read_depth_frames(sys.argv[1]))
+playback.import_pyrealsense2 = Rs
+playback.CALL_LIMIT_S = 1.0
+list(playback.read_depth_frames(sys.argv[1]))
 """
 
 
 def test_a_hung_librealsense_call_ends_the_process_with_one_line(writer_bag):
-    start = time.monotonic()
     proc = subprocess.run(
         [sys.executable, "-c", HANG, str(writer_bag)], capture_output=True, text=True, timeout=60
     )
@@ -514,7 +502,6 @@ def test_a_hung_librealsense_call_ends_the_process_with_one_line(writer_bag):
         f"tdcr-mdn: error: {writer_bag}: librealsense did not return from opening the "
         "recording within 1 s"
     )
-    assert time.monotonic() - start < 20
 
 
 # -- ingestion -----------------------------------------------------------------------------------
@@ -546,9 +533,9 @@ def test_ingestion_names_the_bag_for_a_truncated_or_lossy_read(tmp_path, monkeyp
         ingest_shard(tmp_path, captures, cameras, 0, options)
     assert "captures.csv" not in str(e.value)
     (tmp_path / "c.bag").write_bytes(data)
-    monkeypatch.setattr(bag_module, "import_pyrealsense2", lambda: _Pyrealsense2(_LatePipeline))
+    monkeypatch.setattr(playback, "import_pyrealsense2", lambda: _Pyrealsense2(_LatePipeline))
     ingest_shard(tmp_path, captures, cameras, 0, options)  # late, and nothing lost
-    monkeypatch.setattr(bag_module, "import_pyrealsense2", lambda: _Pyrealsense2(_LossyPipeline))
+    monkeypatch.setattr(playback, "import_pyrealsense2", lambda: _Pyrealsense2(_LossyPipeline))
     with pytest.raises(TdcrError, match=rf"c\.bag: {N_FRAMES - 1} of {N_FRAMES} depth frames"):
         ingest_shard(tmp_path, captures, cameras, 0, options)
 

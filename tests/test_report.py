@@ -9,11 +9,13 @@ from importlib import resources
 from pathlib import Path
 
 import pytest
+from conftest import REPO
 from jinja2 import UndefinedError
 from PIL import Image
 
 from tdcr_mdn.errors import TdcrError
-from tdcr_mdn.report import FIGURE_CAPTIONS, render
+from tdcr_mdn.report.page import FIGURE_CAPTIONS, render
+from tdcr_mdn.report.stage_times import rule_stages, stage_times
 
 
 def _values() -> dict:
@@ -78,6 +80,7 @@ def _values() -> dict:
         "stages": [
             {
                 "stage": "timing",
+                "rules": ["timing"],
                 "jobs": 1,
                 "job_seconds": 5.0,
                 "longest_job_seconds": 5.0,
@@ -150,6 +153,7 @@ def test_the_page_holds_every_table_and_figure_with_the_values_as_text(figure, t
         "2,277 / 253",
         "2,277 / 253 (1 captures each, 1,000,000 points)",
     ]
+    assert parsed.tables[1][1] == ["timing", "timing", "1", "5", "5", "300"]
     assert parsed.tables[2][1] == ["default", "5", "-9.5123", "-9.6000", "False", "0.1", "120"]
     assert parsed.tables[3][1] == ["K5", "5", "20.0", "1.50"]
     # the prose's values, and the environment's name as text: its markup escaped
@@ -224,3 +228,75 @@ def test_the_claims_show_ik_timing_registration_and_the_registered_model(tmp_pat
     assert claims["The chosen model in MLflow's registry"] == (
         "tdcr-mdn version 3, alias chosen (models:/tdcr-mdn@chosen)"
     )
+
+
+def _benchmark(path: Path, *seconds_and_rss: tuple[float, str]) -> None:
+    """A Snakemake benchmark file: one row per repeat (here: per job)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rows = [f"{s}\t0:00:01\t{rss}" for s, rss in seconds_and_rss]
+    path.write_text("\n".join(["s\th:m:s\tmax_rss", *rows]) + "\n")
+
+
+def test_the_stages_are_the_rules_that_ran_under_the_rule_files_that_define_them(tmp_path):
+    """A rule is under the stage of its rule file, the stages in the Snakefile's order; a rule
+    that left no benchmark file is not shown, one no rule file defines is a stage of its own."""
+    rules = tmp_path / "workflow" / "rules"
+    rules.mkdir(parents=True)
+    (rules / "simulate.smk").write_text(
+        "rule plan:\n    output: 'a'\n\nrule shard:\n    output: 'b'\n"
+    )
+    (rules / "ingest.smk").write_text("# no rule here ran\nrule unused:\n    output: 'c'\n")
+    (rules / "train.smk").write_text("checkpoint train_model:\n    output: 'd'\n")
+    (tmp_path / "Snakefile").write_text(
+        'include: "workflow/rules/train.smk"\ninclude: "workflow/rules/simulate.smk"\n'
+        'include: "workflow/rules/ingest.smk"\n'
+    )
+    stages = rule_stages(tmp_path / "Snakefile")
+    assert stages == {
+        "train_model": "train",
+        "plan": "simulate",
+        "shard": "simulate",
+        "unused": "ingest",
+    }
+    benchmarks = tmp_path / "benchmarks"
+    _benchmark(benchmarks / "shard" / "shard0.tsv", (2.0, "100.5"))
+    _benchmark(benchmarks / "shard" / "shard1.tsv", (3.0, "NA"))
+    _benchmark(benchmarks / "plan.tsv", (1.0, "50"))
+    _benchmark(benchmarks / "train_model" / "K2.tsv", (10.0, "300"))
+    _benchmark(benchmarks / "elsewhere.tsv", (0.5, "-"))
+    assert stage_times(benchmarks, stages) == [
+        {
+            "stage": "train",
+            "rules": ["train_model"],
+            "jobs": 1,
+            "job_seconds": 10.0,
+            "longest_job_seconds": 10.0,
+            "peak_rss_mb": 300.0,
+        },
+        {
+            "stage": "simulate",
+            "rules": ["plan", "shard"],
+            "jobs": 3,
+            "job_seconds": 6.0,
+            "longest_job_seconds": 3.0,
+            "peak_rss_mb": 100.5,
+        },
+        {
+            "stage": "elsewhere",
+            "rules": ["elsewhere"],
+            "jobs": 1,
+            "job_seconds": 0.5,
+            "longest_job_seconds": 0.5,
+            "peak_rss_mb": 0.0,
+        },
+    ]
+    assert stage_times(tmp_path / "none") == []
+
+
+def test_every_rule_of_this_workflow_has_the_stage_of_its_rule_file():
+    stages = rule_stages(REPO / "Snakefile")
+    for rule_file in (REPO / "workflow" / "rules").glob("*.smk"):
+        for line in rule_file.read_text().splitlines():
+            if line.startswith(("rule ", "checkpoint ")):
+                assert stages[line.split()[1].rstrip(":")] == rule_file.stem, line
+    assert list(dict.fromkeys(stages.values()))[:3] == ["robot", "simulate", "raw"]

@@ -18,7 +18,7 @@ from conftest import REPO, free_port
 from mlflow.tracking import MlflowClient
 from test_tracking import LOAD_CHOSEN, fresh_python
 
-from tdcr_mdn.capture.bag import read_depth_frames
+from tdcr_mdn.capture.playback import read_depth_frames
 from tdcr_mdn.mdn.train import load_model
 
 SNAKEMAKE = [str(Path(sys.executable).with_name("snakemake")), "-s", str(REPO / "Snakefile")]

@@ -28,7 +28,7 @@ sys.path.insert(0, str(HERE.parent))
 
 from librealsense_recorder import noisy_depth, record, scene_depth  # noqa: E402
 
-from tdcr_mdn.capture.bag import StreamIntrinsics  # noqa: E402
+from tdcr_mdn.capture.realsense import StreamIntrinsics  # noqa: E402
 from tdcr_mdn.native import import_pyrealsense2  # noqa: E402
 
 FIXTURES = {

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from tdcr_mdn.capture.bag import StreamIntrinsics
+from tdcr_mdn.capture.realsense import StreamIntrinsics
 from tdcr_mdn.capture.scene import Mesh
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.native import import_open3d

@@ -23,8 +23,8 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from tdcr_mdn.capture.bag import DISTORTION_MODELS, RECORDING_SUFFIXES
 from tdcr_mdn.capture.camera import check_rigid
+from tdcr_mdn.capture.realsense import DISTORTION_MODELS, RECORDING_SUFFIXES
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.io import write_text
 from tdcr_mdn.schema import load_yaml

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from tdcr_mdn.capture.bag import RealSenseBagWriter
+from tdcr_mdn.capture.bag_writer import RealSenseBagWriter
 from tdcr_mdn.capture.camera import (
     CameraModel,
     DepthNoise,

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tdcr_mdn.capture.bag import DISTORTION_MODELS, StreamIntrinsics
+from tdcr_mdn.capture.realsense import DISTORTION_MODELS, StreamIntrinsics
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.native import import_open3d
 
@@ -170,7 +170,7 @@ def bag_to_points(path: str, frame_number: int | None = None) -> tuple[np.ndarra
     """Points (m, the camera's optical frame) of every depth frame of a recording (.bag or
     .db3), or of frame
     ``frame_number`` only, and a summary: frames read, points, depth scale, intrinsics."""
-    from tdcr_mdn.capture.bag import read_depth_frames
+    from tdcr_mdn.capture.playback import read_depth_frames
 
     clouds, frames, first = [], 0, None
     for frame in read_depth_frames(path):

@@ -124,7 +124,7 @@ def read_registration_clouds(
     voxel_size: float,
 ) -> dict[str, CameraClouds]:
     """Each camera's clouds of the selected captures (see :class:`CameraClouds`)."""
-    from tdcr_mdn.capture.bag import read_depth_frames
+    from tdcr_mdn.capture.playback import read_depth_frames
     from tdcr_mdn.ingest.shard import camera_intrinsics
 
     raw_dir = Path(raw_dir)

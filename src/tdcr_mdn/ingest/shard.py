@@ -11,8 +11,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from tdcr_mdn.capture.bag import StreamIntrinsics, read_depth_frames
+from tdcr_mdn.capture.playback import read_depth_frames
 from tdcr_mdn.capture.raw import CameraRecord
+from tdcr_mdn.capture.realsense import StreamIntrinsics
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.ingest.pointcloud import (
     BoundingBox,
