@@ -12,11 +12,13 @@ from tdcr_mdn.timing import timing_table
 
 
 def plot_timing(report: dict[str, Any], path: str) -> None:
-    """Left: median time per configuration of every method (log scale) with the paper's
-    means; right: the compiled single call and the batched time per configuration against K."""
+    """Left: median time per configuration of every method (log scale) beside quoted figures
+    (the paper's means, and a C++ solver's median that no run here measures), each labelled as
+    quoted with its source; right: the compiled single call and the batched time per
+    configuration against K."""
     rows = [r for r in timing_table(report) if r["kind"] != "sweep_single"]
     fig, (left, right) = plt.subplots(
-        1, 2, figsize=(12, 4.8), gridspec_kw={"width_ratios": [1.5, 1]}
+        1, 2, figsize=(12, 5.6), gridspec_kw={"width_ratios": [1.5, 1]}
     )
     # the floor under the compiled pass is a reference, not a method: grey
     colours = [
@@ -33,12 +35,18 @@ def plot_timing(report: dict[str, Any], path: str) -> None:
     for yi, v in zip(y, values, strict=True):
         left.text(v * 1.1, yi, f"{v:.4g} ms", va="center", fontsize=8)
     paper = report["paper"]["mean_ms"]
+    cpp_ms = report["paper"]["cpp_baseline_tension_median_ms_this_machine"]
     for value, label, style in (
-        (paper["mdn_mean"], "paper: MDN (mean)", "--"),
-        (paper["cosserat_tension_mean"], "paper: Cosserat, tension (mean)", ":"),
+        (paper["mdn_mean"], "quoted, the paper: MDN (mean)", "--"),
         (
-            report["paper"]["cpp_baseline_tension_median_ms_this_machine"],
-            "paper's C++ solver here",
+            paper["cosserat_tension_mean"],
+            "quoted, the paper: Cosserat, tension (mean, its ref. [8])",
+            ":",
+        ),
+        # a budget from the project's specification, not a measurement of this run
+        (
+            cpp_ms,
+            f"quoted, not measured here: C++/Eigen solver ({cpp_ms:g} ms, project spec)",
             "-.",
         ),
     ):
@@ -50,7 +58,8 @@ def plot_timing(report: dict[str, Any], path: str) -> None:
     left.set(
         xlabel="median time per configuration (ms)", title="Learned model against Cosserat rod"
     )
-    left.legend(fontsize=7, loc="upper right")
+    # below the axes: the quoted lines are the context, the bars and their labels the run
+    left.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14))
     left.grid(axis="x", alpha=0.3, which="both")
 
     sweep = sorted(report["sweep"], key=lambda e: (e["label"].rsplit("/", 1)[0], e["components"]))
