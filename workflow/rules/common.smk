@@ -14,7 +14,8 @@ from tdcr_mdn.ingest.dataset import split_configurations
 from tdcr_mdn.mdn.data import validation_split
 from tdcr_mdn.mdn.sweep import components_list, expand_sweep, model_seeds
 from tdcr_mdn.mdn.train import MAX_STEP_ELEMENTS, TrainSettings
-from tdcr_mdn.planning.config import check_endpoints, environment_from_config, planning_settings
+from tdcr_mdn.planning.config import check_endpoints, environment_from_config
+from tdcr_mdn.planning.stage import PlanningStageSettings
 from tdcr_mdn.robot import CosseratRod, load_robot_spec
 from tdcr_mdn.schema import load_schema, typed_command_line_values, validate
 
@@ -137,7 +138,7 @@ def _check_stage_settings():
     environment_from_config(planning, PLANNING_MESH)
     support_cap = config["simulation"]["grid"]["max_total_pull"]
     check_endpoints(planning, _spec.displacement_limits, support_cap)
-    planning_settings(planning, config["seed"], support_cap)
+    PlanningStageSettings.from_config(planning, config["seed"], support_cap)
     IKStageSettings.from_config(config["ik"], config["seed"], support_cap)
 
 

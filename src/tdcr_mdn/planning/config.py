@@ -1,4 +1,5 @@
-"""The planning stage's settings from the workflow config's ``planning`` section."""
+"""The planning environment and endpoints from the workflow config's ``planning`` section
+(the planner's settings: :meth:`tdcr_mdn.planning.stage.PlanningStageSettings.from_config`)."""
 
 from __future__ import annotations
 
@@ -12,9 +13,7 @@ from tdcr_mdn.planning.environment import (
     chest_cavity,
     load_environment,
 )
-from tdcr_mdn.planning.optimise import OptimisationSettings
 from tdcr_mdn.planning.prm import check_endpoint_limits
-from tdcr_mdn.planning.stage import PlanningSettings
 
 
 def environment_from_config(section: dict[str, Any], mesh: str | None = None) -> Environment:
@@ -36,25 +35,3 @@ def check_endpoints(
     are in free space needs the trained model)."""
     for name in ("start", "goal"):
         check_endpoint_limits(name, section[name], limits, max_total_pull)
-
-
-def planning_settings(
-    section: dict[str, Any], seed: int, max_total_pull: float | None
-) -> PlanningSettings:
-    """The stage's settings from the config's ``planning`` section; ``max_total_pull`` (m,
-    None: no cap) is the data's support, the collection's simulation.grid.max_total_pull."""
-    return PlanningSettings(
-        start=tuple(section["start"]),
-        goal=tuple(section["goal"]),
-        nodes=section["prm"]["nodes"],
-        neighbours=section["prm"]["neighbours"],
-        resolution=section["prm"]["resolution"],
-        states=section["states"],
-        max_total_pull=max_total_pull,
-        robot_trials=section["robot_trials"],
-        ball_radius=section["ball_radius"],
-        samples_per_state=section["monte_carlo"]["samples_per_state"],
-        confidence=section["monte_carlo"]["confidence"],
-        optimisation=OptimisationSettings(**section["optimisation"], seed=seed),
-        seed=seed,
-    )

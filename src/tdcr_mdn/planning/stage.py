@@ -1,8 +1,11 @@
 """The planning stage: nominal trajectory by PRM, its bound and Monte Carlo check, Bayesian
-optimisation, and the same checks on the optimised trajectory."""
+optimisation, and the same checks on the optimised trajectory (:func:`plan`); the stage's
+settings (:meth:`PlanningStageSettings.from_config`) and :func:`run_planning`, which returns
+what rule planning writes."""
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -183,3 +186,138 @@ def plan(
         },
         "history": result.history,
     }
+
+
+@dataclass(frozen=True)
+class PlanningStageSettings:
+    """The config's ``planning`` section: the planner's settings (``planner``; its support cap
+    ``max_total_pull``, m, is the collection's simulation.grid.max_total_pull) and the GMM
+    samples drawn at the home configuration for Fig. 6 (``fig6_samples``)."""
+
+    planner: PlanningSettings
+    fig6_samples: int
+
+    @classmethod
+    def from_config(
+        cls, section: dict[str, Any], seed: int, max_total_pull: float | None
+    ) -> PlanningStageSettings:
+        planner = PlanningSettings(
+            start=tuple(section["start"]),
+            goal=tuple(section["goal"]),
+            nodes=section["prm"]["nodes"],
+            neighbours=section["prm"]["neighbours"],
+            resolution=section["prm"]["resolution"],
+            states=section["states"],
+            max_total_pull=max_total_pull,
+            robot_trials=section["robot_trials"],
+            ball_radius=section["ball_radius"],
+            samples_per_state=section["monte_carlo"]["samples_per_state"],
+            confidence=section["monte_carlo"]["confidence"],
+            optimisation=OptimisationSettings(**section["optimisation"], seed=seed),
+            seed=seed,
+        )
+        return cls(planner, section["fig6_samples"])
+
+
+@dataclass
+class PlanningOutputs:
+    """What the planning stage writes: the report (planning.json), one row per trajectory
+    state (trajectories.csv), one per optimisation iteration (optimisation.csv), and the
+    metrics of the MLflow parent run."""
+
+    report: dict[str, Any]
+    trajectories: Any  # pandas.DataFrame
+    optimisation: Any  # pandas.DataFrame
+    metrics: dict[str, float]
+
+
+def planning_metrics(report: dict[str, Any]) -> dict[str, float]:
+    """The MLflow metrics of a planning report (``planning.*``)."""
+    metrics = {
+        "planning.nominal_bound": report["nominal"]["bound"],
+        "planning.optimised_bound": report["optimised"]["bound"],
+        "planning.nominal_monte_carlo": report["nominal"]["monte_carlo"]["estimate"],
+        "planning.optimised_monte_carlo": report["optimised"]["monte_carlo"]["estimate"],
+        "planning.reduction": report["reduction"],
+        "planning.state_bound_ms": report["state_bound_ms"],
+        "planning.seconds": report["seconds"]["total"],
+    }
+    for name, rate in (report["robot_collision"] or {}).items():
+        metrics[f"planning.{name}_robot_collision"] = rate["rate"]
+        metrics[f"planning.{name}_robot_collision_high"] = rate["high"]
+    return metrics
+
+
+def trajectory_rows(report: dict[str, Any]) -> list[dict[str, Any]]:
+    """One row per state of each trajectory: its displacements, bound, Monte Carlo estimate
+    and (NaN without the simulator) the stochastic robot's own collision rate."""
+    rows = []
+    for name, trajectory in report["trajectories"].items():
+        robot = report["robot_collision"][name]["per_state"] if report["robot_collision"] else None
+        for i, (q, bound, mc) in enumerate(
+            zip(trajectory["states"], trajectory["bounds"], trajectory["monte_carlo"], strict=True)
+        ):
+            rows.append(
+                {"trajectory": name, "state": i}
+                | {f"d{j + 1}": v for j, v in enumerate(q)}
+                | {"bound": bound, "monte_carlo": mc}
+                | {"robot_collision": robot[i] if robot else np.nan}
+            )
+    return rows
+
+
+def run_planning(
+    settings: PlanningStageSettings,
+    model: TrainedModel,
+    environment: Environment,
+    robot: tuple[Any, Any] | None,
+    fig6: str,
+    fig7: str,
+    workers: int = 1,
+    log: logging.Logger | None = None,
+) -> PlanningOutputs:
+    """The planning stage: :func:`plan` in ``environment``, then (``robot``: the simulator's
+    CosseratRod and RobotEffects, None for a rig's recordings) the stochastic robot driven
+    along both trajectories; Figs. 6 and 7 drawn at ``fig6`` and ``fig7``."""
+    import pandas as pd
+
+    from tdcr_mdn.figures.planning import plot_fig6, plot_fig7
+    from tdcr_mdn.planning.robot_collision import robot_collision
+
+    log = log or logging.getLogger(__name__)
+    planner = settings.planner
+    log.info("environment: %s, %d triangles", environment.source, len(environment.triangles))
+    report = plan(model, environment, planner, progress=log.info)
+    if robot is not None:
+        began = time.perf_counter()
+        rod, effects = robot
+        report["robot_collision"] = robot_collision(
+            rod,
+            effects,
+            environment,
+            {k: np.array(v["states"]) for k, v in report["trajectories"].items()},
+            planner.robot_trials,
+            planner.seed,
+            planner.confidence,
+            progress=log.info,
+            workers=workers,
+        )
+        report["seconds"]["robot_trials"] = time.perf_counter() - began
+        report["seconds"]["total"] += report["seconds"]["robot_trials"]
+    else:
+        report["robot_collision"] = None
+        log.info(
+            "robot_collision: null: the raw data come from a rig, not the simulator, so "
+            "there is no stochastic robot to drive along the plans"
+        )
+    home = np.zeros(model.n_tendons)
+    samples = model.sample(home, settings.fig6_samples, np.random.default_rng(planner.seed))
+    tips = {k: np.array(v["tips"]) for k, v in report["trajectories"].items()}
+    plot_fig6(environment, samples, fig6, tips)
+    plot_fig7(report, fig7)
+    return PlanningOutputs(
+        report,
+        pd.DataFrame(trajectory_rows(report)),
+        pd.DataFrame(report["history"]),
+        planning_metrics(report),
+    )
