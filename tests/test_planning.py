@@ -18,6 +18,13 @@ from tdcr_mdn.capture.protocol import within_total_pull
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.figures.planning import plot_fig6, plot_fig7
 from tdcr_mdn.mdn.train import TrainedModel, save_model
+from tdcr_mdn.planning.body_collision import (
+    TOLERANCE_M,
+    body_clearance,
+    body_collides,
+    disks_collide,
+    tube_collides,
+)
 from tdcr_mdn.planning.collision import (
     DEFAULT_RADIUS,
     GaussianMixture,
@@ -37,18 +44,8 @@ from tdcr_mdn.planning.environment import (
 )
 from tdcr_mdn.planning.optimise import OptimisationSettings, optimise_trajectory
 from tdcr_mdn.planning.prm import ValidityChecker, build_roadmap, check_endpoint, discretise
-from tdcr_mdn.planning.robot_collision import (
-    TOLERANCE_M,
-    Body,
-    TrialShapes,
-    body_clearance,
-    body_collides,
-    collision_rates,
-    disks_collide,
-    robot_collision,
-    simulate_trials,
-    tube_collides,
-)
+from tdcr_mdn.planning.robot_collision import collision_rates, robot_collision
+from tdcr_mdn.planning.robot_trials import Body, TrialShapes, simulate_trials
 from tdcr_mdn.planning.stage import PlanningSettings, plan
 from tdcr_mdn.robot.stochastic import RobotEffects
 

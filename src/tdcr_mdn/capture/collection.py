@@ -1,7 +1,8 @@
 """What the simulated collection did, measured from the simulator's truth (collection.json).
 
 The plan commands targets; the robot reaches what its stretching tendons, friction and limits
-allow. This module owns the account of that difference and of the shapes the collection holds:
+allow. This module owns the account of that difference and of the shapes the collection holds
+(measured by :mod:`tdcr_mdn.capture.shape_measures`):
 
 * per capture: a tendon at its tension limit, a tendon short of its commanded displacement,
   and the commands whose shape is suspect (a backbone node outside the ingest crop box, below
@@ -27,43 +28,26 @@ import numpy as np
 import pandas as pd
 
 from tdcr_mdn.capture.protocol import displacement_columns
+from tdcr_mdn.capture.shape_measures import (
+    BELOW_BASE_ARC_M,
+    BELOW_BASE_Z_M,
+    MAX_TENSION_FRACTION,
+    SELF_CONTACT_ARC_DIAMETERS,
+    MeanBackbones,
+    Nearest,
+    at_max_tension,
+    capture_flags,
+    mean_backbones,
+    nearest_backbones,
+    node_arc_lengths,
+)
 from tdcr_mdn.capture.truth import CaptureTruth
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.robot import RobotSpec
 
-# a tendon within 2% of its limit is held there (the solver stops at the limit, which friction
-# moves a little per capture, so exact equality would miss most)
-MAX_TENSION_FRACTION = 0.98
 SHORTFALL_M = 1e-3  # a tendon this much short of its command: the shape is not the commanded one
-BELOW_BASE_Z_M = 0.003  # the crop's floor above the mount plate: lower nodes are in the plate
-BELOW_BASE_ARC_M = 0.02  # nodes this close to the base sit at the plate by construction
-SELF_CONTACT_ARC_DIAMETERS = 3.0  # nodes this far apart along the robot cannot touch unless curled
 WITHIN_M = 1e-3  # "as good as the same shape": within a millimetre RMS
-FLAG_REASONS = ("outside_crop_box", "below_base", "self_contact")
 SETS = ("grid", "offgrid")
-_CHUNK_BYTES = 64 * 2**20  # per block of the vectorised pairwise work
-
-
-@dataclass(frozen=True)
-class MeanBackbones:
-    """Per configuration (sorted by config_id): its captures' mean backbone (K, nodes, 3), m,
-    the RMS over its captures and nodes of the distance to it (K,), m (NaN with one capture),
-    and its number of captures (K,)."""
-
-    config_ids: np.ndarray
-    means: np.ndarray
-    spread_rms: np.ndarray
-    captures: np.ndarray
-
-
-@dataclass(frozen=True)
-class Nearest:
-    """Query configurations and, for each, the nearest reference configuration by the RMS
-    over nodes of the distance between mean backbones (m)."""
-
-    config_ids: np.ndarray
-    nearest_ids: np.ndarray
-    rms: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -79,93 +63,6 @@ class CollectionAnalysis:
     targets: dict[int, np.ndarray]
     offgrid: Nearest | None
     test: Nearest | None
-
-
-def node_arc_lengths(spec: RobotSpec, nodes: int) -> np.ndarray:
-    """Reference arc length of each backbone node of a recorded shape, m (the rod's grid)."""
-    if nodes != spec.backbone.steps + 1:
-        raise TdcrError(
-            f"the truth's backbones have {nodes} nodes; {spec.source} integrates "
-            f"{spec.backbone.steps} steps ({spec.backbone.steps + 1} nodes)"
-        )
-    return np.linspace(0.0, spec.backbone.length, nodes)
-
-
-def capture_flags(
-    positions: np.ndarray,
-    arc_lengths: np.ndarray,
-    crop_min: Sequence[float],
-    crop_max: Sequence[float],
-    disk_diameter: float,
-) -> dict[str, np.ndarray]:
-    """Per reason of FLAG_REASONS, a (C,) mask of the captures it flags. positions (C, n, 3), m;
-    arc_lengths (n,), m; the crop box (m, robot frame) as ingestion crops the points. Both the
-    box and the floor are checked past the first BELOW_BASE_ARC_M of arc length: the base
-    stands on the mount plate, below the crop's floor, by construction (node 0 at z = 0)."""
-    lo, hi = np.asarray(crop_min, dtype=float), np.asarray(crop_max, dtype=float)
-    beyond_base = arc_lengths > BELOW_BASE_ARC_M
-    free = positions[:, beyond_base]
-    outside = np.any((free < lo) | (free > hi), axis=(1, 2))
-    below = np.any(free[..., 2] < BELOW_BASE_Z_M, axis=1)
-    i, j = np.triu_indices(len(arc_lengths), k=1)
-    far = arc_lengths[j] - arc_lengths[i] > SELF_CONTACT_ARC_DIAMETERS * disk_diameter
-    i, j = i[far], j[far]
-    contact = np.zeros(len(positions), dtype=bool)
-    if len(i):
-        step = max(1, _CHUNK_BYTES // (len(i) * 3 * 8))
-        for first in range(0, len(positions), step):
-            block = positions[first : first + step]
-            gap = np.linalg.norm(block[:, i] - block[:, j], axis=-1)
-            contact[first : first + step] = np.any(gap < disk_diameter, axis=1)
-    return {"outside_crop_box": outside, "below_base": below, "self_contact": contact}
-
-
-def at_max_tension(tensions: np.ndarray, max_tensions: np.ndarray) -> np.ndarray:
-    """(C, M) mask: tension >= MAX_TENSION_FRACTION x the tendon's max_tension (N)."""
-    # the relative 1e-12 keeps a tension stored at exactly the fraction from rounding out
-    return tensions >= MAX_TENSION_FRACTION * np.asarray(max_tensions) * (1.0 - 1e-12)
-
-
-def mean_backbones(positions: np.ndarray, capture_configs: np.ndarray) -> MeanBackbones:
-    """Mean backbone per configuration and the RMS spread of its captures around it (m)."""
-    if len(positions) == 0:
-        return MeanBackbones(
-            np.zeros(0, np.int64), np.zeros((0, *positions.shape[1:])), np.zeros(0), np.zeros(0)
-        )
-    config_ids, inverse, counts = np.unique(
-        capture_configs, return_inverse=True, return_counts=True
-    )
-    order = np.argsort(inverse, kind="stable")
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    sums = np.add.reduceat(positions[order], starts, axis=0)
-    means = sums / counts[:, None, None]
-    squared = ((positions - means[inverse]) ** 2).sum(axis=-1).mean(axis=-1)  # (C,) m^2
-    per_config = np.add.reduceat(squared[order], starts) / counts
-    spread = np.where(counts > 1, np.sqrt(per_config), np.nan)
-    return MeanBackbones(config_ids, means, spread, counts)
-
-
-def nearest_backbones(
-    queries: np.ndarray, references: np.ndarray, chunk_bytes: int = _CHUNK_BYTES
-) -> tuple[np.ndarray, np.ndarray]:
-    """For each query backbone (Q, n, 3), the index of the nearest reference backbone
-    (R, n, 3) and the RMS over nodes of the distance to it, m: brute force on the differences
-    themselves (exact, no |a|^2 + |b|^2 - 2ab cancellation), in blocks of queries that keep
-    the (block, R, n, 3) work under chunk_bytes."""
-    if len(references) == 0:
-        raise TdcrError("no reference configurations to compare with")
-    nodes = queries.shape[1]
-    q = queries.reshape(len(queries), -1)
-    r = references.reshape(len(references), -1)
-    step = max(1, chunk_bytes // (r.size * 8))
-    index = np.empty(len(q), dtype=np.int64)
-    rms = np.empty(len(q))
-    for first in range(0, len(q), step):
-        squared = ((q[first : first + step, None, :] - r[None]) ** 2).sum(axis=-1) / nodes
-        best = np.argmin(squared, axis=1)
-        index[first : first + step] = best
-        rms[first : first + step] = np.sqrt(squared[np.arange(len(best)), best])
-    return index, rms
 
 
 def _number(value: float | None, scale: float = 1.0) -> float | None:
@@ -348,44 +245,8 @@ def analyse_collection(
         "test_nearest_train_backbone_rms_mm_median": None if test is None else _median_mm(test.rms),
         "test_nearest_train_within_1mm_fraction": within(test),
         "new_shapes": new_shapes,
-        "thresholds": {
-            "max_tension_fraction": MAX_TENSION_FRACTION,
-            "shortfall_mm": 1e3 * SHORTFALL_M,
-            "crop_box_m": {
-                "min": [float(v) for v in crop_min],
-                "max": [float(v) for v in crop_max],
-            },
-            "below_base_z_m": BELOW_BASE_Z_M,
-            "base_arc_m": BELOW_BASE_ARC_M,
-            "self_contact_arc_separation_m": SELF_CONTACT_ARC_DIAMETERS * 2 * spec.disks.radius,
-            "self_contact_distance_m": 2 * spec.disks.radius,
-            "within_mm": 1e3 * WITHIN_M,
-        },
-        "notes": {
-            "flagged": "captures per reason; the crop box and the floor are checked on the nodes "
-            "past base_arc_m of arc length (the base stands below the crop's floor by "
-            "construction); self contact: two nodes more than self_contact_arc_separation_m apart "
-            "along the robot closer than self_contact_distance_m (one disk diameter) in space",
-            "captures_short_of_command_fraction": "captures with some tendon whose effective "
-            "displacement (the path shortening the rod sees) is more than shortfall_mm below its "
-            "commanded target d1..dM (any tendon, slack ones included)",
-            "tendon_shortfall_mm": "commanded - effective displacement over the taut tendons "
-            "(tension > 0) of every capture: friction lag, slip, pretension, tendon stretch and "
-            "tension limits together",
-            "tendon_stretch_mm": "axial compliance x tension over the same taut tendons: the part "
-            "of the shortfall that the tendons' own stretch explains (spec.axial_compliances)",
-            "tendon_shortfall_beyond_stretch_mm": "shortfall - stretch, tendon by tendon: what "
-            "friction lag, slip, pretension and tension limits leave",
-            "capture_spread_backbone_rms_mm_median": "per configuration with two or more "
-            "captures, the RMS over its captures and backbone nodes of the distance to its mean "
-            "backbone; the median over configurations",
-            "offgrid_nearest_train_backbone_rms_mm_median": "per off-grid configuration, the RMS "
-            "over nodes of the distance between its mean backbone and the nearest training "
-            "configuration's; the median over the off-grid set (null: no off-grid set)",
-            "new_shapes": "the off-grid median is above the capture spread's: the off-grid set "
-            "holds shapes farther from every training shape than the robot's own randomness "
-            "spreads one command (null: not measurable)",
-        },
+        "thresholds": _thresholds(spec, crop_min, crop_max),
+        "notes": _NOTES,
     }
     say(
         "captures at a tension limit {:.1%}, short of the command {:.1%}; spread median {} mm, "
@@ -406,3 +267,50 @@ def analyse_collection(
 
 def _fmt(value: float | None) -> str:
     return "null" if value is None else f"{value:.3f}"
+
+
+def _thresholds(
+    spec: RobotSpec, crop_min: Sequence[float], crop_max: Sequence[float]
+) -> dict[str, Any]:
+    """The thresholds behind the summary's counts, in its units."""
+    return {
+        "max_tension_fraction": MAX_TENSION_FRACTION,
+        "shortfall_mm": 1e3 * SHORTFALL_M,
+        "crop_box_m": {
+            "min": [float(v) for v in crop_min],
+            "max": [float(v) for v in crop_max],
+        },
+        "below_base_z_m": BELOW_BASE_Z_M,
+        "base_arc_m": BELOW_BASE_ARC_M,
+        "self_contact_arc_separation_m": SELF_CONTACT_ARC_DIAMETERS * 2 * spec.disks.radius,
+        "self_contact_distance_m": 2 * spec.disks.radius,
+        "within_mm": 1e3 * WITHIN_M,
+    }
+
+
+# What the summary's less obvious keys mean (collection.json's "notes").
+_NOTES = {
+    "flagged": "captures per reason; the crop box and the floor are checked on the nodes "
+    "past base_arc_m of arc length (the base stands below the crop's floor by "
+    "construction); self contact: two nodes more than self_contact_arc_separation_m apart "
+    "along the robot closer than self_contact_distance_m (one disk diameter) in space",
+    "captures_short_of_command_fraction": "captures with some tendon whose effective "
+    "displacement (the path shortening the rod sees) is more than shortfall_mm below its "
+    "commanded target d1..dM (any tendon, slack ones included)",
+    "tendon_shortfall_mm": "commanded - effective displacement over the taut tendons "
+    "(tension > 0) of every capture: friction lag, slip, pretension, tendon stretch and "
+    "tension limits together",
+    "tendon_stretch_mm": "axial compliance x tension over the same taut tendons: the part "
+    "of the shortfall that the tendons' own stretch explains (spec.axial_compliances)",
+    "tendon_shortfall_beyond_stretch_mm": "shortfall - stretch, tendon by tendon: what "
+    "friction lag, slip, pretension and tension limits leave",
+    "capture_spread_backbone_rms_mm_median": "per configuration with two or more "
+    "captures, the RMS over its captures and backbone nodes of the distance to its mean "
+    "backbone; the median over configurations",
+    "offgrid_nearest_train_backbone_rms_mm_median": "per off-grid configuration, the RMS "
+    "over nodes of the distance between its mean backbone and the nearest training "
+    "configuration's; the median over the off-grid set (null: no off-grid set)",
+    "new_shapes": "the off-grid median is above the capture spread's: the off-grid set "
+    "holds shapes farther from every training shape than the robot's own randomness "
+    "spreads one command (null: not measurable)",
+}

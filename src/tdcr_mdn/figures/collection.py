@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from tdcr_mdn.capture.collection import CollectionAnalysis, Nearest
+from tdcr_mdn.capture.collection import CollectionAnalysis
+from tdcr_mdn.capture.shape_measures import Nearest
 from tdcr_mdn.figures import plt
 
 EXAMPLES = 6  # configurations drawn, at quantiles of their distance to the nearest training one

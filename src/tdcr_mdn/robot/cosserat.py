@@ -12,10 +12,10 @@ terminated at the tip. Two inputs:
   (Camarillo et al., IEEE T-RO 24(6), 2008): the actuator's commanded displacement is the path
   shortening plus the tendon's own stretch, axial_compliance x tension. Taut tendons take up
   exactly the commanded length that way, slack ones carry no tension, none exceeds its
-  max_tension (see ``_kernels``; docs/design.md argues the mechanism and its magnitude).
+  max_tension (see ``cosserat_kernels``; docs/design.md argues the mechanism and its magnitude).
 
-The compiled loops live in ``_kernels``; this module holds the spec-derived constants and the
-public, validated API.
+The compiled loops live in ``cosserat_kernels``; this module holds the spec-derived constants
+and the public, validated API.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tdcr_mdn.errors import TdcrError
-from tdcr_mdn.robot import _kernels
+from tdcr_mdn.robot import cosserat_kernels
 from tdcr_mdn.robot.spec import RobotSpec
 
 STANDARD_GRAVITY = 9.80665  # m/s^2
@@ -100,7 +100,7 @@ def check_within(
     m = len(lower)
     if arr.shape[0] != m:
         raise TdcrError(f"expected {m} {name} (one per tendon in {source}), got {arr.size}")
-    i = _kernels.first_outside(arr, lower, upper)  # NaN counts as outside
+    i = cosserat_kernels.first_outside(arr, lower, upper)  # NaN counts as outside
     if i >= 0:
         if not np.isfinite(arr[i]):
             raise TdcrError(f"{name}[{i}] = {arr[i]} is not a finite number")
@@ -139,7 +139,7 @@ class CosseratRod:
         table = np.stack([t.routing(s_table) for t in spec.tendons], axis=1)
         self._table = np.ascontiguousarray(table)  # (2N+1, M, 9)
         self.s = s_table[::2].copy()
-        size = _kernels.STATE + m
+        size = cosserat_kernels.STATE + m
         self._nodes = np.zeros((self.n_steps + 1, size))
         self._scratch_nodes = np.zeros_like(self._nodes)
         self._work = np.zeros((7, size))
@@ -154,14 +154,14 @@ class CosseratRod:
         self._ones = np.ones(size)
         # Path lengths of the straight, unloaded robot (the zero of every displacement),
         # computed by the same integrator so that zero tension gives exactly zero displacement.
-        self.straight_lengths = self._integrate(np.zeros(m))[-1, _kernels.STATE :].copy()
+        self.straight_lengths = self._integrate(np.zeros(m))[-1, cosserat_kernels.STATE :].copy()
 
     # -- internals -----------------------------------------------------------------------------
 
     def _integrate(self, tau, loads=None):
         loads = self._no_load if loads is None else loads
         if (
-            _kernels.solve_shape(
+            cosserat_kernels.solve_shape(
                 self._table, self._consts, loads, tau, self._nodes, self._work, self._aux
             )
             < 0
@@ -170,7 +170,7 @@ class CosseratRod:
         return self._nodes
 
     def _loads(self, gravity, tip_force, tip_moment) -> np.ndarray | None:
-        """Packed loads for the kernels (see ``_kernels``), or None when there is none."""
+        """Packed loads for the kernels (see ``cosserat_kernels``), or None when there is none."""
         if gravity is None and tip_force is None and tip_moment is None:
             return None
         loads = np.concatenate(
@@ -185,7 +185,7 @@ class CosseratRod:
 
     def _shape(self, tau, nodes, compliance=None, iterations=0) -> RobotShape:
         nodes = nodes.copy()  # one copy; the fields are views of it
-        lengths = nodes[-1, _kernels.STATE :]
+        lengths = nodes[-1, cosserat_kernels.STATE :]
         return RobotShape(
             s=self.s,
             positions=nodes[:, 0:3],
@@ -310,7 +310,7 @@ class CosseratRod:
         else:
             tau = np.zeros(m)
             compliance = np.zeros((m, m))
-        _kernels.solve_displacements(
+        cosserat_kernels.solve_displacements(
             self._table, self._consts, self._no_load if loads is None else loads, tau,
             self._nodes, self._work, self._aux, self.straight_lengths - q, tau_max,
             stretch, compliance, warm_start is not None and warm_start.compliance is not None,

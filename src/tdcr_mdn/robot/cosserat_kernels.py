@@ -1,5 +1,12 @@
 """Compiled inner loops of the Cosserat rod model (numba, no allocation per step).
 
+One module, over 400 lines, for a reason: every kernel here calls another (the displacement
+solve calls the shape solve, which calls the integrator, which inlines the derivative), and
+numba's on-disk cache (``cache=True``) checks only the source file of the function it loads,
+not the files of the functions compiled into it. Kernels split over modules would keep running
+stale machine code of a changed callee from the cache; in one file, any change recompiles them
+all.
+
 State vector along the arc length s (reference length, m), size 18 + M:
     y[0:3]   p   backbone position in the base frame, m
     y[3:12]  R   orientation, row-major 3x3, body -> base
