@@ -32,7 +32,7 @@ import torch  # noqa: E402
 
 from tdcr_mdn.ik import IKSettings, LikelihoodIK, Support  # noqa: E402
 from tdcr_mdn.mdn.data import load_split, robot_limits  # noqa: E402
-from tdcr_mdn.mdn.train import load_model  # noqa: E402
+from tdcr_mdn.mdn.trained import load_model  # noqa: E402
 from tdcr_mdn.schema import load_schema, load_yaml, validate  # noqa: E402
 from tdcr_mdn.timing import CallTimes, machine_info, pin_to_one_core  # noqa: E402
 

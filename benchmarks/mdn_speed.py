@@ -31,7 +31,8 @@ import torch  # noqa: E402
 from tdcr_mdn.mdn.data import Normalisation  # noqa: E402
 from tdcr_mdn.mdn.fast import FastGMM  # noqa: E402
 from tdcr_mdn.mdn.model import MixtureDensityNetwork  # noqa: E402
-from tdcr_mdn.mdn.train import TrainedModel, TrainSettings, load_model  # noqa: E402
+from tdcr_mdn.mdn.settings import TrainSettings  # noqa: E402
+from tdcr_mdn.mdn.trained import TrainedModel, load_model  # noqa: E402
 from tdcr_mdn.timing import (  # noqa: E402
     machine_info,
     pin_to_one_core,

@@ -32,7 +32,8 @@ import numpy as np  # noqa: E402
 
 from tdcr_mdn.mdn.data import Normalisation  # noqa: E402
 from tdcr_mdn.mdn.model import MixtureDensityNetwork  # noqa: E402
-from tdcr_mdn.mdn.train import TrainedModel, TrainSettings, load_model  # noqa: E402
+from tdcr_mdn.mdn.settings import TrainSettings  # noqa: E402
+from tdcr_mdn.mdn.trained import TrainedModel, load_model  # noqa: E402
 from tdcr_mdn.planning.environment import CavitySettings, chest_cavity  # noqa: E402
 from tdcr_mdn.planning.prm import ValidityChecker  # noqa: E402
 from tdcr_mdn.planning.stage import StateBound  # noqa: E402

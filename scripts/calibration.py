@@ -10,7 +10,7 @@ from tdcr_mdn.figures.calibration import plot_reliability
 from tdcr_mdn.io import write_json
 from tdcr_mdn.mdn.calibration import calibration
 from tdcr_mdn.mdn.data import load_split
-from tdcr_mdn.mdn.train import check_tendons, load_model
+from tdcr_mdn.mdn.trained import check_tendons, load_model
 from tdcr_mdn.tracking import Tracker
 from tdcr_mdn.workflow import job_log
 

@@ -5,7 +5,7 @@ import os
 
 from tdcr_mdn.figures.mdn import plot_fig5
 from tdcr_mdn.mdn.data import load_split
-from tdcr_mdn.mdn.train import check_tendons, load_model
+from tdcr_mdn.mdn.trained import check_tendons, load_model
 from tdcr_mdn.tracking import Tracker
 from tdcr_mdn.workflow import job_log
 

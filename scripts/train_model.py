@@ -10,14 +10,9 @@ import time
 from tdcr_mdn.io import write_json
 from tdcr_mdn.mdn.data import load_split, robot_limits
 from tdcr_mdn.mdn.model import eq7_loss
-from tdcr_mdn.mdn.train import (
-    TrainSettings,
-    dataset_nll,
-    save_model,
-    split_training,
-    train,
-    weight_statistics,
-)
+from tdcr_mdn.mdn.settings import TrainSettings
+from tdcr_mdn.mdn.train import dataset_nll, split_training, train, weight_statistics
+from tdcr_mdn.mdn.trained import save_model
 from tdcr_mdn.tracking import Tracker, source_tags
 from tdcr_mdn.workflow import job_log
 

@@ -1,5 +1,6 @@
 """Shared fixtures and helpers: the repository layout, the paper's robot, small spec builders,
-an untrained model, the command line, and an MLflow UI or server on a free port."""
+an untrained model, a synthetic dataset, the command line, and an MLflow UI or server on a
+free port."""
 
 from __future__ import annotations
 
@@ -14,12 +15,14 @@ import urllib.request
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 
 from tdcr_mdn.mdn.data import Normalisation
 from tdcr_mdn.mdn.model import MixtureDensityNetwork
-from tdcr_mdn.mdn.train import TrainedModel, TrainSettings
+from tdcr_mdn.mdn.settings import TrainSettings
+from tdcr_mdn.mdn.trained import TrainedModel
 from tdcr_mdn.robot import CosseratRod, load_robot_spec, robot_spec_from_dict
 
 REPO = Path(__file__).resolve().parents[1]
@@ -109,6 +112,47 @@ def untrained_model(
         TrainSettings(components=components, hidden=hidden, depth=depth),
         {},
     )
+
+
+def write_synthetic(
+    folder: Path,
+    displacements: np.ndarray,
+    sampler,
+    points: int,
+    test_every: int = 4,
+    seed: int = 0,
+    limits=None,
+) -> None:
+    """A dataset in the processed format (docs/dataset.md) at ``folder``: ``points`` points
+    per configuration of (C, M) displacements (m), from sampler(d, n, rng) -> (n, 3) points in
+    metres; every ``test_every``-th configuration in the test split, the rest in train; the
+    tendons' displacement limits (M, 2) in m (default [-0.01, 0.04] each)."""
+    from tdcr_mdn.ingest.dataset import write_dataset
+
+    rng = np.random.default_rng(seed)
+    if limits is None:
+        limits = [[-0.01, 0.04]] * displacements.shape[1]
+    configs = pd.DataFrame({"config_id": np.arange(len(displacements), dtype=np.int64)})
+    configs["split"] = ["test" if i % test_every == 0 else "train" for i in configs.index]
+    for i in range(displacements.shape[1]):
+        configs[f"d{i + 1}"] = displacements[:, i]
+    tables = []
+    for c, d in enumerate(displacements):
+        xyz = sampler(d, points, rng)
+        tables.append(
+            pd.DataFrame(
+                {
+                    "config_id": np.full(points, c, np.int64),
+                    "capture_id": np.full(points, c, np.int64),
+                    **{a: xyz[:, j].astype(np.float32) for j, a in enumerate("xyz")},
+                }
+            )
+        )
+    metadata = {
+        "n_tendons": displacements.shape[1],
+        "robot": {"tendons": [{"displacement_limits": list(lim)} for lim in limits]},
+    }
+    write_dataset(folder, configs, pd.concat(tables, ignore_index=True), metadata)
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:

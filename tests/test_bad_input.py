@@ -19,9 +19,12 @@ from tdcr_mdn.ingest.dataset import write_dataset
 from tdcr_mdn.io import atomic_file, atomic_folder
 from tdcr_mdn.mdn import train as train_module
 from tdcr_mdn.mdn.data import load_split, robot_limits
-from tdcr_mdn.mdn.train import TrainSettings, load_model, save_model, train
+from tdcr_mdn.mdn.gmm import GaussianMixture
+from tdcr_mdn.mdn.settings import TrainSettings
+from tdcr_mdn.mdn.train import train
+from tdcr_mdn.mdn.trained import load_model, save_model
 from tdcr_mdn.planning import collision
-from tdcr_mdn.planning.collision import GaussianMixture, monte_carlo_state
+from tdcr_mdn.planning.collision import monte_carlo_state
 
 LIMITS = [[-0.01, 0.04], [-0.01, 0.04]]
 

@@ -7,13 +7,13 @@ import json
 import numpy as np
 import pytest
 import yaml
-from conftest import run_cli, untrained_model
-from test_mdn import sample_known, write_synthetic
+from conftest import run_cli, untrained_model, write_synthetic
+from test_mdn import sample_known
 
 from tdcr_mdn.mdn import calibration as calibration_module
 from tdcr_mdn.mdn.calibration import calibration, calibration_summary, hdr_coverage
 from tdcr_mdn.mdn.data import ConfigurationPoints
-from tdcr_mdn.mdn.train import TrainedModel, save_model
+from tdcr_mdn.mdn.trained import TrainedModel, save_model
 
 LIMITS = np.array([[-0.01, 0.04], [-0.01, 0.04]])
 
@@ -27,9 +27,9 @@ def clouds(model: TrainedModel, displacements: np.ndarray, count: int, widen: fl
     point's deviation from the component's mean is scaled by widen)."""
     blocks = []
     for d in displacements:
-        drawn = model.sample(d, count, rng)
+        drawn = model.gmm(d).sample(count, rng)
         if widen != 1.0:
-            mean = model.gmm(d[None])["means"][0, 0]
+            mean = model.gmm(d).means[0]
             drawn = mean + widen * (drawn - mean)
         blocks.append(drawn)
     n = len(displacements)

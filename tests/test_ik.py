@@ -25,19 +25,19 @@ from tdcr_mdn.ik import (
     SimulatedTruth,
     Support,
     chamfer_distance,
-    check_cloud,
     compare_solve_times,
     evaluate_ik,
     geometric_errors,
-    read_cloud,
     summarise_ik,
     summarise_splits,
 )
+from tdcr_mdn.ingest.clouds import check_cloud, read_cloud
 from tdcr_mdn.io import write_ply
 from tdcr_mdn.mdn.data import ConfigurationPoints, Normalisation
-from tdcr_mdn.mdn.fast import FastNetwork
+from tdcr_mdn.mdn.fast_network import FastNetwork
 from tdcr_mdn.mdn.model import mixture_log_density
-from tdcr_mdn.mdn.train import TrainedModel, TrainSettings, save_model
+from tdcr_mdn.mdn.settings import TrainSettings
+from tdcr_mdn.mdn.trained import TrainedModel, save_model
 
 LIMITS = np.array([[-0.01, 0.04], [-0.02, 0.02]])
 SIGMA = 0.05  # normalised units (= m here: the normalisation is the identity)
@@ -270,7 +270,7 @@ def test_the_compiled_and_reference_paths_give_the_same_answers():
         model, IKSettings(points=200, coarse_candidates=64, reference=True), support
     )
     clouds = [
-        model.sample(d, 400, np.random.default_rng(i))
+        model.gmm(d).sample(400, np.random.default_rng(i))
         for i, d in enumerate(support.sample(np.random.default_rng(5), 3))
     ]
     for i, cloud in enumerate(clouds):

@@ -7,15 +7,14 @@ import json
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import pytest
 import torch
-from conftest import run_cli
+from conftest import run_cli, untrained_model, write_synthetic
 from scipy.stats import multivariate_normal
 
 from tdcr_mdn.errors import TdcrError
-from tdcr_mdn.ingest.dataset import write_dataset
 from tdcr_mdn.mdn.data import load_split, robot_limits
+from tdcr_mdn.mdn.gmm import GaussianMixture
 from tdcr_mdn.mdn.model import (
     EQ7_OFFSET_NATS,
     MixtureDensityNetwork,
@@ -24,51 +23,13 @@ from tdcr_mdn.mdn.model import (
     eq7_loss,
     mixture_log_density,
 )
+from tdcr_mdn.mdn.settings import TrainSettings
 from tdcr_mdn.mdn.sweep import choose_model, expand_sweep
-from tdcr_mdn.mdn.train import (
-    TrainSettings,
-    dataset_nll,
-    load_model,
-    save_model,
-    train,
-    weight_statistics,
-)
+from tdcr_mdn.mdn.train import dataset_nll, train, weight_statistics
+from tdcr_mdn.mdn.trained import TrainedModel, load_model, save_model
 from tdcr_mdn.schema import load_schema, validate
 
 LIMITS = [[-0.01, 0.04], [-0.01, 0.04]]
-
-
-def write_synthetic(
-    folder: Path,
-    displacements: np.ndarray,
-    sampler,
-    points: int,
-    test_every: int = 4,
-    seed: int = 0,
-) -> None:
-    """A dataset in the processed format: sampler(d, n, rng) -> (n, 3) points in metres."""
-    rng = np.random.default_rng(seed)
-    configs = pd.DataFrame({"config_id": np.arange(len(displacements), dtype=np.int64)})
-    configs["split"] = ["test" if i % test_every == 0 else "train" for i in configs.index]
-    for i in range(displacements.shape[1]):
-        configs[f"d{i + 1}"] = displacements[:, i]
-    tables = []
-    for c, d in enumerate(displacements):
-        xyz = sampler(d, points, rng)
-        tables.append(
-            pd.DataFrame(
-                {
-                    "config_id": np.full(points, c, np.int64),
-                    "capture_id": np.full(points, c, np.int64),
-                    **{a: xyz[:, j].astype(np.float32) for j, a in enumerate("xyz")},
-                }
-            )
-        )
-    metadata = {
-        "n_tendons": displacements.shape[1],
-        "robot": {"tendons": [{"displacement_limits": lim} for lim in LIMITS]},
-    }
-    write_dataset(folder, configs, pd.concat(tables, ignore_index=True), metadata)
 
 
 def test_the_loss_is_the_mixture_log_density_of_torch_distributions():
@@ -95,6 +56,102 @@ def test_the_loss_is_the_mixture_log_density_of_torch_distributions():
         points[:1], torch.zeros(1, 1, dtype=torch.float64), means[:1, :1], u[:1, :1]
     )
     np.testing.assert_allclose(single[0].numpy(), scipy_logpdf, rtol=1e-10)
+
+
+def random_mixture(rng: np.random.Generator, k: int = 3) -> tuple[GaussianMixture, np.ndarray]:
+    """A mixture of K correlated Gaussians a few millimetres wide (m), and its covariances."""
+    weights = rng.dirichlet(np.ones(k))
+    means = rng.normal(0.0, 0.02, (k, 3)) + np.array([0.0, 0.0, 0.1])
+    a = rng.normal(0.0, 0.004, (k, 3, 3))
+    covs = a @ a.transpose(0, 2, 1) + 1e-6 * np.eye(3)
+    return GaussianMixture.from_covariances(weights, means, covs), covs
+
+
+def test_the_mixture_log_density_is_the_closed_form_mixture_of_normals():
+    rng = np.random.default_rng(0)
+    gmm, covs = random_mixture(rng)
+    points = gmm.means[rng.integers(0, 3, 300)] + rng.normal(0.0, 0.005, (300, 3))
+    density = sum(
+        w * multivariate_normal(m, c).pdf(points)
+        for w, m, c in zip(gmm.weights, gmm.means, covs, strict=True)
+    )
+    np.testing.assert_allclose(gmm.log_density(points), np.log(density), rtol=1e-10)
+    # the factors are upper triangular with Sigma^-1 = U^T U; from them alone, the same
+    u = gmm.precision_factors
+    np.testing.assert_array_equal(np.tril(u, -1), 0.0)
+    np.testing.assert_allclose(np.linalg.inv(u.transpose(0, 2, 1) @ u), covs, rtol=1e-9)
+    bare = GaussianMixture(gmm.weights, gmm.means, u)
+    np.testing.assert_allclose(bare.covariances(), covs, rtol=1e-9)
+    np.testing.assert_allclose(bare.log_density(points), gmm.log_density(points), rtol=1e-12)
+    # a component of weight 0 adds nothing
+    padded = GaussianMixture.from_covariances(
+        np.append(gmm.weights, 0.0), np.vstack([gmm.means, [0, 0, 0]]), np.vstack([covs, covs[:1]])
+    )
+    np.testing.assert_allclose(padded.log_density(points), gmm.log_density(points), rtol=1e-12)
+
+
+def test_samples_of_the_mixture_have_its_mean_and_covariance():
+    gmm, covs = random_mixture(np.random.default_rng(1))
+    n = 400_000
+    drawn = gmm.sample(n, np.random.default_rng(2))
+    assert drawn.shape == (n, 3)
+    mean = gmm.weights @ gmm.means
+    spread = gmm.means - mean
+    cov = np.einsum("k,kij->ij", gmm.weights, covs + spread[:, :, None] * spread[:, None, :])
+    sd = np.sqrt(np.diag(cov))
+    np.testing.assert_allclose(drawn.mean(axis=0), mean, atol=float(5 * sd.max() / np.sqrt(n)))
+    # the sample covariance's error is about sd_i sd_j sqrt(2 / n) (a little more: the tails)
+    np.testing.assert_allclose(np.cov(drawn.T), cov, atol=float(10 * sd.max() ** 2 / np.sqrt(n)))
+
+
+def test_the_mixture_json_round_trips_and_a_wrong_field_is_named(tmp_path):
+    gmm, _ = random_mixture(np.random.default_rng(3))
+    path = tmp_path / "gmm.json"
+    path.write_text(json.dumps(gmm.to_json(), indent=1))
+    again = GaussianMixture.read_json(path)
+    assert again.to_json() == gmm.to_json()  # the covariances as written, to the bit
+    np.testing.assert_allclose(again.precision_factors, gmm.precision_factors, rtol=1e-12)
+    good = gmm.to_json()
+    for data, message in [
+        ([1.0], "g.json: expected an object with weights, means, covariances"),
+        ({"weights": [1.0]}, "g.json: missing means, covariances"),
+        ({**good, "means": good["means"][:2]}, r"g.json: expected weights \(K,\), means"),
+        ({**good, "weights": [0.5, 0.5, 0.5]}, "g.json: weights must be >= 0 and sum to 1"),
+        ({**good, "covariances": [(-np.eye(3)).tolist()] * 3}, r"g.json: covariances\[0\] is not"),
+        ({**good, "means": [["a", 0, 0]] * 3}, "g.json: weights, means and covariances must be"),
+    ]:
+        with pytest.raises(TdcrError, match=message):
+            GaussianMixture.from_json(data, "g.json")
+    with pytest.raises(TdcrError, match="no such file"):
+        GaussianMixture.read_json(tmp_path / "none.json")
+
+
+def test_the_gmm_command_prints_the_networks_mixture_in_metres(tmp_path, capsys):
+    """Its JSON, byte for byte: weights, means and covariances of the float32 network's
+    outputs taken to float64, Sigma = (U^T U)^-1 in the normalised frame scaled to metres."""
+    from tdcr_mdn.cli import main
+
+    model = untrained_model(LIMITS, 3, perturb=0.3, scale=(0.03, 0.02, 0.05))
+    save_model(model, tmp_path / "model")
+    d = np.array([0.01, -0.005])
+    assert main(["gmm", "--model", str(tmp_path / "model"), "--displacements", "0.01,-0.005"]) == 0
+    with torch.no_grad():
+        inputs = torch.as_tensor(model.normalisation.inputs(d[None]), dtype=torch.float32)
+        log_w, means, u = model.network(inputs)
+    scale = torch.as_tensor(model.normalisation.scale)
+    centre = torch.as_tensor(model.normalisation.centre)
+    expected = {
+        "weights": log_w.double().exp()[0].tolist(),
+        "means": (means.double() * scale + centre)[0].tolist(),
+        "covariances": (covariances(u.double()) * scale[:, None] * scale[None, :])[0].tolist(),
+    }
+    assert capsys.readouterr().out == json.dumps(expected, indent=1) + "\n"
+    g = model.gmm(d)
+    assert g.to_json() == expected
+    u_m = g.precision_factors
+    np.testing.assert_allclose(
+        np.linalg.inv(u_m.transpose(0, 2, 1) @ u_m), g.covariances(), rtol=1e-9
+    )
 
 
 def test_k1_matches_the_closed_form_gaussian_fit(tmp_path):
@@ -128,12 +185,10 @@ def test_k1_matches_the_closed_form_gaussian_fit(tmp_path):
     nll, n = dataset_nll(model, data)
     assert n == len(xyz)
     assert nll == pytest.approx(closed_form_nll, abs=0.03)
-    g = model.gmm(d[:3])
-    np.testing.assert_allclose(g["weights"], 1.0)
-    np.testing.assert_allclose(g["means"][:, 0], np.broadcast_to(fit_mean, (3, 3)), atol=3e-4)
-    np.testing.assert_allclose(
-        g["covariances"][:, 0], np.broadcast_to(fit_cov, (3, 3, 3)), atol=1.5e-5
-    )
+    for g in model.mixtures(d[:3]):
+        np.testing.assert_allclose(g.weights, 1.0)
+        np.testing.assert_allclose(g.means[0], fit_mean, atol=3e-4)
+        np.testing.assert_allclose(g.covariances()[0], fit_cov, atol=1.5e-5)
 
 
 def known_gmm(d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -184,7 +239,7 @@ def test_a_known_conditional_gmm_is_learned_to_its_true_nll(tmp_path):
     nll, _ = dataset_nll(model, test)
     assert nll == pytest.approx(true_nll(test), abs=0.15)
     assert nll > true_nll(test) - 0.05  # cannot beat the truth by more than sampling noise
-    weights = np.sort(model.gmm(test.displacements)["weights"], axis=1).mean(axis=0)
+    weights = np.mean([np.sort(g.weights) for g in model.mixtures(test.displacements)], axis=0)
     np.testing.assert_allclose(weights, [0.35, 0.65], atol=0.08)
 
 
@@ -206,8 +261,9 @@ def test_save_and_load_give_identical_outputs(tmp_path):
     )
     save_model(model, tmp_path / "model")
     again = load_model(tmp_path / "model")
-    for key in ("weights", "means", "covariances"):
-        np.testing.assert_array_equal(model.gmm(d)[key], again.gmm(d)[key])
+    for ours, theirs in zip(model.mixtures(d), again.mixtures(d), strict=True):
+        assert ours.to_json() == theirs.to_json()
+        np.testing.assert_array_equal(ours.precision_factors, theirs.precision_factors)
     test, _ = load_split(tmp_path / "ds", "test")
     assert dataset_nll(model, test) == dataset_nll(again, test)
     assert again.settings.learning_rate_schedule == "cosine"
@@ -276,7 +332,6 @@ def _fixed_model(means_bias: list[float], logits_bias: list[float]):
     """A model with the same mixture at every configuration: unit Gaussians (normalised
     frame) at the given means (K x 3, flattened), weights softmax(logits)."""
     from tdcr_mdn.mdn.data import Normalisation
-    from tdcr_mdn.mdn.train import TrainedModel
 
     k = len(logits_bias)
     network = MixtureDensityNetwork(2, k, hidden=4, depth=1)
@@ -458,9 +513,11 @@ def test_seeds_are_distinct_reproducible_and_share_the_validation_split(tmp_path
     )
     limits = robot_limits(metadata)
     one, again, other = (train(data, limits, settings(s)) for s in (1, 1, 2))
-    for key in ("weights", "means"):
-        np.testing.assert_array_equal(one.gmm(d)[key], again.gmm(d)[key])
-    assert not np.allclose(one.gmm(d)["means"], other.gmm(d)["means"])
+    for ours, theirs in zip(one.mixtures(d), again.mixtures(d), strict=True):
+        np.testing.assert_array_equal(ours.weights, theirs.weights)
+        np.testing.assert_array_equal(ours.means, theirs.means)
+    means = [np.stack([g.means for g in m.mixtures(d)]) for m in (one, other)]
+    assert not np.allclose(*means)
     with pytest.raises(TdcrError, match="validation_seed: -1"):
         TrainSettings(validation_seed=-1)
 
@@ -544,8 +601,6 @@ def test_train_evaluate_and_gmm_commands(tmp_path):
 def test_the_compiled_forward_pass_equals_the_torch_model(hidden, components):
     from tdcr_mdn.mdn.data import Normalisation
     from tdcr_mdn.mdn.fast import FastGMM
-    from tdcr_mdn.mdn.train import TrainedModel
-    from tdcr_mdn.planning.collision import GaussianMixture
 
     torch.manual_seed(0)
     network = MixtureDensityNetwork(2, components, hidden=hidden, depth=3)
@@ -560,15 +615,19 @@ def test_the_compiled_forward_pass_equals_the_torch_model(hidden, components):
     )
     fast = FastGMM(model)
     for d in np.random.default_rng(1).uniform(-0.01, 0.04, (5, 2)):
-        weights, means, _ = fast(d)
-        reference = model.gmm(d)
-        np.testing.assert_allclose(weights, reference["weights"][0], rtol=1e-5, atol=1e-7)
-        np.testing.assert_allclose(means, reference["means"][0], rtol=1e-5, atol=1e-7)
-        # through GaussianMixture, as planning takes the compiled pass's mixture
-        mixture = GaussianMixture(weights, means, fast.precision_factors())
+        mixture, reference = fast.mixture(d), model.gmm(d)
+        np.testing.assert_allclose(mixture.weights, reference.weights, rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(mixture.means, reference.means, rtol=1e-5, atol=1e-7)
         np.testing.assert_allclose(
-            mixture.covariances(), reference["covariances"][0], rtol=1e-4, atol=1e-12
+            mixture.precision_factors, reference.precision_factors, rtol=1e-4, atol=1e-3
         )
+        np.testing.assert_allclose(
+            mixture.covariances(), reference.covariances(), rtol=1e-4, atol=1e-12
+        )
+        # the raw pass under it: the same weights and means, as views of its own buffer
+        weights, means, _ = fast(d)
+        np.testing.assert_array_equal(weights, mixture.weights)
+        np.testing.assert_array_equal(means, mixture.means)
     # the timing stage's floor calls read the weights and leave the last results alone
     kept = [part.copy() for part in fast(d)]
     fast.floor_call(d)

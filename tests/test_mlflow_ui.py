@@ -23,7 +23,7 @@ from conftest import mlflow_process
 from test_tracking import LOAD_CHOSEN, fresh_python, tiny_model
 
 from tdcr_mdn.figures import plt
-from tdcr_mdn.mdn.train import save_model
+from tdcr_mdn.mdn.trained import save_model
 from tdcr_mdn.tracking import Tracker
 
 CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
@@ -127,8 +127,8 @@ def test_the_chosen_model_loads_by_its_alias_through_the_tracking_server(server,
     )
     assert done.returncode == 0, done.stderr[-3000:]
     predicted = json.loads(done.stdout.strip().splitlines()[-1])
-    expected = tiny_model(3).gmm(displacements)
-    np.testing.assert_allclose(np.array(predicted["means"]), expected["means"], rtol=1e-6)
+    expected = tiny_model(3).gmm(displacements[0])
+    np.testing.assert_allclose(np.array(predicted["means"]), [expected.means], rtol=1e-6)
 
 
 def test_the_ui_shows_the_experiment_a_run_and_a_figure(server, browser):

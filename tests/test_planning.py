@@ -17,7 +17,8 @@ from test_stochastic import EFFECTS  # the stochastic robot of the paper-scale c
 from tdcr_mdn.capture.protocol import within_total_pull
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.figures.planning import plot_fig6, plot_fig7
-from tdcr_mdn.mdn.train import TrainedModel, save_model
+from tdcr_mdn.mdn.gmm import GaussianMixture
+from tdcr_mdn.mdn.trained import TrainedModel, save_model
 from tdcr_mdn.planning.body_collision import (
     TOLERANCE_M,
     body_clearance,
@@ -27,11 +28,9 @@ from tdcr_mdn.planning.body_collision import (
 )
 from tdcr_mdn.planning.collision import (
     DEFAULT_RADIUS,
-    GaussianMixture,
     clopper_pearson,
     component_bounds,
     monte_carlo_state,
-    read_gmm_json,
     state_bound,
     trajectory_bound,
 )
@@ -315,7 +314,7 @@ def test_the_collision_probability_command(tmp_path):
     assert answer["bound"] == pytest.approx(sum(answer["per_component"]))
     assert answer["bound"] >= answer["monte_carlo_interval"][0]
     expected = state_bound(
-        read_gmm_json(tmp_path / "gmm.json"),
+        GaussianMixture.read_json(tmp_path / "gmm.json"),
         load_environment(tmp_path / "box.stl", "inside", None, check_base=False),
         DEFAULT_RADIUS,
     )[0]

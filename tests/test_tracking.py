@@ -19,7 +19,7 @@ from mlflow.tracking import MlflowClient
 
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.mdn.pyfunc import MixturePyfunc
-from tdcr_mdn.mdn.train import TrainedModel, save_model
+from tdcr_mdn.mdn.trained import TrainedModel, save_model
 from tdcr_mdn.tracking import (
     COMMIT_TAG,
     KIND,
@@ -153,9 +153,10 @@ def test_a_model_is_logged_registered_and_loads_by_its_alias_in_a_fresh_python(t
     )
     assert done.returncode == 0, done.stderr[-3000:]
     predicted = json.loads(done.stdout.strip().splitlines()[-1])
-    expected = model.gmm(displacements)
+    expected = model.mixtures(displacements)
     for name in ("weights", "means", "covariances"):
-        np.testing.assert_allclose(np.array(predicted[name]), expected[name], rtol=1e-6)
+        reference = [g.to_json()[name] for g in expected]
+        np.testing.assert_allclose(np.array(predicted[name]), reference, rtol=1e-6)
     assert np.array(predicted["covariances"]).shape == (2, 2, 3, 3)
 
 

@@ -19,7 +19,7 @@ from mlflow.tracking import MlflowClient
 from test_tracking import LOAD_CHOSEN, fresh_python
 
 from tdcr_mdn.capture.playback import read_depth_frames
-from tdcr_mdn.mdn.train import load_model
+from tdcr_mdn.mdn.trained import load_model
 
 SNAKEMAKE = [str(Path(sys.executable).with_name("snakemake")), "-s", str(REPO / "Snakefile")]
 SMALL = str(REPO / "config" / "small.yaml")
@@ -312,9 +312,10 @@ def test_small_config_end_to_end(tmp_path):
     )
     assert done.returncode == 0, done.stderr[-3000:]
     predicted = json.loads(done.stdout.strip().splitlines()[-1])
-    expected = load_model(results / "models" / "chosen").gmm(test_table.to_numpy())
+    expected = load_model(results / "models" / "chosen").mixtures(test_table.to_numpy())
     for name in ("weights", "means", "covariances"):
-        np.testing.assert_allclose(np.array(predicted[name]), expected[name], rtol=1e-6)
+        reference = [g.to_json()[name] for g in expected]
+        np.testing.assert_allclose(np.array(predicted[name]), reference, rtol=1e-6)
     # Snakemake's own report: every figure and table flagged with report(), with its caption
     built = snakemake(tmp_path, "--report", "results/snakemake-report.zip", "--configfile", SMALL)
     assert built.returncode == 0, built.stderr[-3000:]

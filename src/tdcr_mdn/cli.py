@@ -136,7 +136,7 @@ def _check_model_out(out: str, dataset: str) -> None:
     """TdcrError unless ``out`` may become a model folder: not the dataset, nor holding it or
     inside it, and new, empty or an earlier model folder, where an output can be written."""
     from tdcr_mdn.io import check_replaceable, check_writable
-    from tdcr_mdn.mdn.train import MODEL_FILES
+    from tdcr_mdn.mdn.trained import MODEL_FILES
 
     target, data = os.path.realpath(out), os.path.realpath(dataset)
     if target == data or data.startswith(target + os.sep):
@@ -165,7 +165,9 @@ def _train(args: argparse.Namespace) -> int:
     from dataclasses import fields
 
     from tdcr_mdn.mdn.data import load_split, robot_limits
-    from tdcr_mdn.mdn.train import TrainSettings, save_model, train
+    from tdcr_mdn.mdn.settings import TrainSettings
+    from tdcr_mdn.mdn.train import train
+    from tdcr_mdn.mdn.trained import save_model
 
     # the pipeline's defaults (the schema's train section), each flag given replacing its own
     names = {f.name for f in fields(TrainSettings)} - {"components", "seed", "validation_seed"}
@@ -206,7 +208,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     from tdcr_mdn.mdn.calibration import calibration
     from tdcr_mdn.mdn.data import load_split
-    from tdcr_mdn.mdn.train import check_tendons, dataset_nll, load_model
+    from tdcr_mdn.mdn.train import dataset_nll
+    from tdcr_mdn.mdn.trained import check_tendons, load_model
 
     model = load_model(args.model)
     data, metadata = load_split(args.dataset, args.split)
@@ -233,17 +236,10 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _gmm(args: argparse.Namespace) -> int:
-    from tdcr_mdn.mdn.train import load_model
+    from tdcr_mdn.mdn.trained import load_model
 
     model = load_model(args.model)
-    g = model.gmm([model.check_displacements(args.displacements)])
-    _print_json(
-        {
-            "weights": g["weights"][0].tolist(),
-            "means": g["means"][0].tolist(),
-            "covariances": g["covariances"][0].tolist(),
-        }
-    )
+    _print_json(model.gmm(model.check_displacements(args.displacements)).to_json())
     return 0
 
 
@@ -263,8 +259,9 @@ def _ik(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from tdcr_mdn.ik import IKSettings, LikelihoodIK, Support, read_cloud
-    from tdcr_mdn.mdn.train import load_model
+    from tdcr_mdn.ik import IKSettings, LikelihoodIK, Support
+    from tdcr_mdn.ingest.clouds import read_cloud
+    from tdcr_mdn.mdn.trained import load_model
 
     # the stage's settings and support: a pipeline config's (the schema's defaults fill the rest)
     config = _pipeline_config(args.config)
@@ -287,10 +284,11 @@ def _ik(args: argparse.Namespace) -> int:
 def _collision_probability(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from tdcr_mdn.planning.collision import monte_carlo_state, read_gmm_json, state_bound
+    from tdcr_mdn.mdn.gmm import GaussianMixture
+    from tdcr_mdn.planning.collision import monte_carlo_state, state_bound
     from tdcr_mdn.planning.environment import load_environment
 
-    gmm = read_gmm_json(args.gmm)
+    gmm = GaussianMixture.read_json(args.gmm)
     environment = load_environment(args.mesh, args.free_space, None, check_base=False)
     bound, per_component = state_bound(gmm, environment, args.ball_radius)
     answer = {"bound": bound, "per_component": per_component.tolist(), "monte_carlo": None}

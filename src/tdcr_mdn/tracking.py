@@ -286,7 +286,7 @@ class Tracker:
         from mlflow.models import Model
 
         from tdcr_mdn.mdn import pyfunc
-        from tdcr_mdn.mdn.train import load_model
+        from tdcr_mdn.mdn.trained import load_model
 
         model = load_model(folder)
         # the run's parameters on the model too, so that the UI's model list compares them

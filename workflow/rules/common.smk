@@ -13,7 +13,7 @@ from tdcr_mdn.ik import IKStageSettings
 from tdcr_mdn.ingest.dataset import split_configurations
 from tdcr_mdn.mdn.data import validation_split
 from tdcr_mdn.mdn.sweep import components_list, expand_sweep, model_seeds
-from tdcr_mdn.mdn.train import MAX_STEP_ELEMENTS, TrainSettings
+from tdcr_mdn.mdn.settings import MAX_STEP_ELEMENTS, TrainSettings
 from tdcr_mdn.planning.config import check_endpoints, environment_from_config
 from tdcr_mdn.planning.stage import PlanningStageSettings
 from tdcr_mdn.robot import CosseratRod, load_robot_spec

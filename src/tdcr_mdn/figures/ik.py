@@ -12,7 +12,7 @@ import pandas as pd
 from tdcr_mdn.figures import plt
 from tdcr_mdn.mdn.data import ConfigurationPoints
 from tdcr_mdn.mdn.model import eq7_loss
-from tdcr_mdn.mdn.train import TrainedModel
+from tdcr_mdn.mdn.trained import TrainedModel
 
 METHOD_NAMES = {
     "ik": "MDN IK (Eq. 11)",
@@ -129,7 +129,7 @@ def plot_fig9(
         if len(desired) > samples:
             desired = desired[rng.choice(len(desired), samples, replace=False)]
         solution = case[[f"ik_d{i + 1}" for i in range(m)]].to_numpy(dtype=float)
-        predicted = model.sample(solution, samples, rng)
+        predicted = model.gmm(solution).sample(samples, rng)
         ax = fig.add_subplot(1, len(picks), column + 1, projection="3d")
         ax.scatter(*(desired * 1e3).T, s=0.3, c="tab:blue", depthshade=False)
         ax.scatter(*(predicted * 1e3).T, s=0.3, c="tab:red", depthshade=False, alpha=0.5)

@@ -10,7 +10,7 @@ import numpy as np
 from tdcr_mdn.figures import plt
 from tdcr_mdn.mdn.data import ConfigurationPoints
 from tdcr_mdn.mdn.model import EQ7_OFFSET_NATS, eq7_loss
-from tdcr_mdn.mdn.train import TrainedModel
+from tdcr_mdn.mdn.trained import TrainedModel
 
 
 def plot_fig4(selection: dict[str, Any], path: str) -> None:
@@ -110,7 +110,7 @@ def plot_fig5(
         truth = test.points[test.start[row] : test.start[row] + test.count[row]].astype(float)
         if len(truth) > samples:
             truth = truth[rng.choice(len(truth), samples, replace=False)]
-        drawn = model.sample(test.displacements[row], samples, rng)
+        drawn = model.gmm(test.displacements[row]).sample(samples, rng)
         lo = np.minimum(truth.min(0), np.percentile(drawn, 1, axis=0)) * 1e3
         hi = np.maximum(truth.max(0), np.percentile(drawn, 99, axis=0)) * 1e3
         centre, half = (lo + hi) / 2, (hi - lo).max() / 2 + 5

@@ -3,8 +3,8 @@ under Gaussian mixtures (batched over configurations, for the sweep and the repo
 for one mixture, its gradient with respect to the mixture's parameters in closed form.
 
 The loops fuse the points x components work that numpy spent most of a solve on, in blocks of
-points whose loops vectorise (the exponential is :func:`tdcr_mdn.mdn.fast._exp64`); the
-network's part of the chain rule is :class:`tdcr_mdn.mdn.fast.FastNetwork` (or torch's
+points whose loops vectorise (the exponential is :func:`tdcr_mdn.mdn.fast_network._exp64`); the
+network's part of the chain rule is :class:`tdcr_mdn.mdn.fast_network.FastNetwork` (or torch's
 autograd on the reference path).
 """
 
@@ -14,8 +14,8 @@ import numpy as np
 from numba import njit
 
 # compiled into these kernels: numba's cache (cache=True) does not notice a change to it in
-# fast.py, so delete src/tdcr_mdn/ik/__pycache__/mixture.* after editing _exp64
-from tdcr_mdn.mdn.fast import _exp64
+# fast_network.py, so delete src/tdcr_mdn/ik/__pycache__/mixture.* after editing _exp64
+from tdcr_mdn.mdn.fast_network import _exp64
 from tdcr_mdn.mdn.model import LOG_2PI
 
 # points per block of the loops below: their (K, block) scratch stays in the L1/L2 cache

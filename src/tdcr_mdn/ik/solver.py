@@ -9,7 +9,7 @@ minimise the mean NLL of X under the learned GMM(d):
 SLSQP (scipy) works in the network's scaled inputs z in [-1, 1]^M (d is affine in z), with the
 objective's exact gradient: the mixture's part in closed form (:mod:`tdcr_mdn.ik.mixture`,
 compiled), chained through the network's input gradient, the hand-derived backward pass of
-the compiled float64 network (:class:`tdcr_mdn.mdn.fast.FastNetwork`): tens of microseconds
+the compiled float64 network (:class:`tdcr_mdn.mdn.fast_network.FastNetwork`): tens of microseconds
 an evaluation. ``IKSettings.reference`` (``ik.reference``, ``tdcr-mdn ik --reference``) takes
 torch's autograd through a float64 copy of the network instead, the path the compiled one is
 checked against (and the only one for a network that is not a MixtureDensityNetwork). Several
@@ -31,11 +31,11 @@ import torch
 from scipy.optimize import minimize
 
 from tdcr_mdn.errors import TdcrError
-from tdcr_mdn.ik.clouds import check_cloud
 from tdcr_mdn.ik.mixture import _mixture_mean_nll, _mixture_mean_nll_gradient
 from tdcr_mdn.ik.support import Support
-from tdcr_mdn.mdn.fast import FastNetwork
-from tdcr_mdn.mdn.train import TrainedModel
+from tdcr_mdn.ingest.clouds import check_cloud
+from tdcr_mdn.mdn.fast_network import FastNetwork
+from tdcr_mdn.mdn.trained import TrainedModel
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ from tdcr_mdn.ik.solver import IKSettings, LikelihoodIK
 from tdcr_mdn.ik.support import Support
 from tdcr_mdn.mdn.data import ConfigurationPoints
 from tdcr_mdn.mdn.model import eq7_loss
-from tdcr_mdn.mdn.train import TrainedModel
+from tdcr_mdn.mdn.trained import TrainedModel
 
 
 @dataclass
@@ -84,7 +84,7 @@ class _Evaluation:
         for name, d in answers.items():
             row[f"{name}_nll"] = solution.nll if name == "ik" else solver.nll(d, cloud)
             row[f"{name}_displacement_error_mm"] = 1e3 * float(np.linalg.norm(d - true_d))
-            samples = self.model.sample(d, settings.chamfer_samples, rng)
+            samples = self.model.gmm(d).sample(settings.chamfer_samples, rng)
             row[f"{name}_chamfer_mm"] = 1e3 * chamfer_distance(desired, samples)
             if recorded is not None:
                 driven = self.robot.drive(d, recorded.starts, seed=config_id)
@@ -357,7 +357,7 @@ def run_ik(
 
     from tdcr_mdn.figures.ik import plot_fig8, plot_fig9
     from tdcr_mdn.mdn.data import load_split, robot_limits
-    from tdcr_mdn.mdn.train import check_tendons
+    from tdcr_mdn.mdn.trained import check_tendons
 
     log = log or logging.getLogger(__name__)
     solver = settings.solver

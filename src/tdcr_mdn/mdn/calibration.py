@@ -18,7 +18,7 @@ import numpy as np
 
 if TYPE_CHECKING:  # the CLI reads the defaults below without importing torch
     from tdcr_mdn.mdn.data import ConfigurationPoints
-    from tdcr_mdn.mdn.train import TrainedModel
+    from tdcr_mdn.mdn.trained import TrainedModel
 
 LEVELS = tuple(round(0.1 * i, 1) for i in range(1, 10))
 # defaults of the calibration rule's settings (config evaluation.calibration in the schema has
@@ -43,7 +43,7 @@ def hdr_coverage(
     for first in range(0, len(data), BATCH):
         rows = np.arange(first, min(first + BATCH, len(data)))
         displacements = data.displacements[rows]
-        drawn = np.stack([model.sample(d, samples, rng) for d in displacements])
+        drawn = np.stack([g.sample(samples, rng) for g in model.mixtures(displacements)])
         thresholds = np.quantile(
             model.log_density(displacements, drawn), 1.0 - levels_array, axis=1
         ).T  # (B, L)

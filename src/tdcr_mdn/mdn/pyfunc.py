@@ -3,7 +3,7 @@
 ``mlflow.pyfunc.load_model(uri).predict(table)`` takes a pandas table with one row per
 configuration and the columns ``d1..dM`` (tendon displacements, m) and returns a pandas table
 with one row per input row and three list-valued columns, the mixture at that configuration in
-metres (the library's :meth:`TrainedModel.gmm`):
+metres (the library's :class:`~tdcr_mdn.mdn.gmm.GaussianMixture`):
 
 - ``weights``: K mixture weights (sum 1),
 - ``means``: K means, each ``[x, y, z]`` (m),
@@ -18,10 +18,13 @@ the weights are the plain files the pipeline writes, and its code is ``pyfunc_mo
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
+
+if TYPE_CHECKING:
+    from tdcr_mdn.mdn.gmm import GaussianMixture
 
 try:  # mlflow is a dependency of the project; the class must also import without it
     from mlflow.pyfunc import PythonModel
@@ -36,18 +39,17 @@ def input_columns(n_tendons: int) -> list[str]:
     return [f"d{i + 1}" for i in range(n_tendons)]
 
 
-def mixture_table(gmm: dict[str, np.ndarray]) -> pd.DataFrame:
-    """:meth:`TrainedModel.gmm`'s arrays as the predict table (a row per configuration)."""
-    return pd.DataFrame(
-        {name: [row.tolist() for row in gmm[name]] for name in OUTPUT_COLUMNS},
-    )
+def mixture_table(mixtures: list[GaussianMixture]) -> pd.DataFrame:
+    """The predict table of mixtures, a row per configuration: each one's
+    :meth:`~tdcr_mdn.mdn.gmm.GaussianMixture.to_json`."""
+    return pd.DataFrame([g.to_json() for g in mixtures], columns=list(OUTPUT_COLUMNS))
 
 
 class MixturePyfunc(PythonModel):
     """The pyfunc model: loads the model folder (artifact ``model``) once, predicts mixtures."""
 
     def load_context(self, context: Any) -> None:
-        from tdcr_mdn.mdn.train import load_model
+        from tdcr_mdn.mdn.trained import load_model
 
         self.model = load_model(Path(context.artifacts["model"]))
 
@@ -61,7 +63,7 @@ class MixturePyfunc(PythonModel):
         displacements = model_input[columns].to_numpy(dtype=np.float64)
         for row in displacements:  # the network only interpolates: within the limits
             self.model.check_displacements(row)
-        return mixture_table(self.model.gmm(displacements))
+        return mixture_table(self.model.mixtures(displacements))
 
 
 def signature(n_tendons: int, components: int) -> Any:

@@ -22,7 +22,7 @@ import numpy as np
 
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.mdn.model import eq7_loss
-from tdcr_mdn.mdn.train import TrainSettings
+from tdcr_mdn.mdn.settings import TrainSettings
 
 SETTINGS = [
     f

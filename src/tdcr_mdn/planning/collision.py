@@ -1,17 +1,18 @@
 """The bound on the probability of collision of a Gaussian mixture (Eq. 8-10), and its Monte
 Carlo check.
 
-For component i (weight w_i, mean mu_i, precision Sigma_i^-1 = Ubar_i^T Ubar_i) the mesh is moved
-into the component's whitened frame, E_i = Ubar_i (E - mu_i) (Eq. 8), where the component is the
-standard normal. Patil et al.'s construction then builds a convex region around the origin
-that no triangle enters: repeatedly take the remaining triangle closest to the origin, add the
-half-space a^T p <= b tangent to the ball through its closest point (a = p*/|p*|, b = |p*|; the
-whole triangle lies beyond it, by the optimality of p*), and drop every triangle that lies wholly
-beyond some plane. By the union bound the component leaves the region with probability at most
-sum_j (1 - Phi(b_j)) (Eq. 9). Only triangles within a whitened distance ``radius`` of the origin
-can matter: the region intersected with that ball is still free, and leaving the ball costs
-P(chi2_3 > radius^2), added to the bound (1e-7 at the default 6). Components are weighted and
-summed (Eq. 9), and states combine along a trajectory as 1 - prod(1 - p) (Eq. 10).
+For component i of a :class:`tdcr_mdn.mdn.gmm.GaussianMixture` (weight w_i, mean mu_i, precision
+Sigma_i^-1 = Ubar_i^T Ubar_i) the mesh is moved into the component's whitened frame, E_i =
+Ubar_i (E - mu_i) (Eq. 8), where the component is the standard normal. Patil et al.'s
+construction then builds a convex region around the origin that no triangle enters: repeatedly
+take the remaining triangle closest to the origin, add the half-space a^T p <= b tangent to the
+ball through its closest point (a = p*/|p*|, b = |p*|; the whole triangle lies beyond it, by the
+optimality of p*), and drop every triangle that lies wholly beyond some plane. By the union
+bound the component leaves the region with probability at most sum_j (1 - Phi(b_j)) (Eq. 9).
+Only triangles within a whitened distance ``radius`` of the origin can matter: the region
+intersected with that ball is still free, and leaving the ball costs P(chi2_3 > radius^2), added
+to the bound (1e-7 at the default 6). Components are weighted and summed (Eq. 9), and states
+combine along a trajectory as 1 - prod(1 - p) (Eq. 10).
 
 The construction runs compiled (numba): the closest point of every triangle is computed once
 (the origin does not move), then the greedy pass tests the remaining triangles against each new
@@ -21,16 +22,15 @@ mean inside; the planner never keeps such states).
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from numba import njit
 from scipy.stats import binomtest, chi2
 
 from tdcr_mdn.errors import TdcrError
+from tdcr_mdn.mdn.gmm import GaussianMixture
 from tdcr_mdn.planning.environment import Environment
 
 DEFAULT_RADIUS = 6.0
@@ -139,78 +139,6 @@ def _component_bound(vertices, triangles, mean, ubar, radius):
     return total, constraints
 
 
-@dataclass
-class GaussianMixture:
-    """A 3-D mixture in metres: weights (K,), means (K, 3), and the upper-triangular factors
-    Ubar (K, 3, 3) of the precisions (Sigma^-1 = Ubar^T Ubar)."""
-
-    weights: np.ndarray
-    means: np.ndarray
-    ubar: np.ndarray
-
-    @classmethod
-    def from_covariances(cls, weights, means, covariances) -> GaussianMixture:
-        precision = np.linalg.inv(np.asarray(covariances, dtype=float))
-        ubar = np.linalg.cholesky(precision).transpose(0, 2, 1)  # L^T, upper triangular
-        return cls(np.asarray(weights, dtype=float), np.asarray(means, dtype=float), ubar)
-
-    def covariances(self) -> np.ndarray:
-        inverse = np.linalg.inv(self.ubar)
-        return inverse @ inverse.transpose(0, 2, 1)
-
-    def sample(self, count: int, rng: np.random.Generator) -> np.ndarray:
-        """(count, 3) points, m."""
-        picks = rng.choice(len(self.weights), size=count, p=self.weights / self.weights.sum())
-        white = rng.standard_normal((count, 3))
-        inverse = np.linalg.inv(self.ubar)
-        return self.means[picks] + np.einsum("nij,nj->ni", inverse[picks], white)
-
-
-def read_gmm_json(path: str | Path) -> GaussianMixture:
-    """A mixture in the format ``tdcr-mdn gmm`` prints (weights, means, covariances; m);
-    TdcrError naming the file and the field that is wrong."""
-    path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise TdcrError(f"{path}: no such file") from None
-    except OSError as error:  # a folder, no permission
-        raise TdcrError(f"{path}: cannot read ({error.strerror or error})") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise TdcrError(f"{path}: not JSON ({error})") from None
-    if not isinstance(data, dict):
-        raise TdcrError(f"{path}: expected an object with weights, means, covariances")
-    missing = [k for k in ("weights", "means", "covariances") if k not in data]
-    if missing:
-        raise TdcrError(f"{path}: missing {', '.join(missing)}")
-    try:
-        weights = np.asarray(data["weights"], dtype=float)
-        means = np.asarray(data["means"], dtype=float)
-        covariances = np.asarray(data["covariances"], dtype=float)
-    except (TypeError, ValueError) as error:
-        raise TdcrError(
-            f"{path}: weights, means and covariances must be numbers ({error})"
-        ) from None
-    k = weights.size
-    if weights.shape != (k,) or k == 0 or means.shape != (k, 3) or covariances.shape != (k, 3, 3):
-        raise TdcrError(
-            f"{path}: expected weights (K,), means (K, 3), covariances (K, 3, 3); got "
-            f"{weights.shape}, {means.shape}, {covariances.shape}"
-        )
-    for name, value in (("weights", weights), ("means", means), ("covariances", covariances)):
-        if not np.all(np.isfinite(value)):
-            raise TdcrError(f"{path}: {name} has non-finite values")
-    if np.any(weights < 0) or abs(weights.sum() - 1.0) > 1e-6:
-        raise TdcrError(f"{path}: weights must be >= 0 and sum to 1 (sum {weights.sum():.6g})")
-    for i, c in enumerate(covariances):
-        if (
-            not np.allclose(c, c.T, atol=1e-12 + 1e-9 * np.abs(c).max())
-            or np.linalg.eigvalsh(c).min() <= 0
-        ):
-            raise TdcrError(f"{path}: covariances[{i}] is not symmetric positive definite")
-    return GaussianMixture.from_covariances(weights, means, covariances)
-
-
 def component_bounds(
     gmm: GaussianMixture, environment: Environment, radius: float = DEFAULT_RADIUS
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -222,7 +150,11 @@ def component_bounds(
     constraints = np.zeros(len(gmm.weights), dtype=np.int64)
     for i in np.flatnonzero(inside):
         total, constraints[i] = _component_bound(
-            environment.vertices, environment.triangles, gmm.means[i], gmm.ubar[i], radius
+            environment.vertices,
+            environment.triangles,
+            gmm.means[i],
+            gmm.precision_factors[i],
+            radius,
         )
         bounds[i] = min(1.0, total + tail)
     return bounds, constraints

@@ -23,7 +23,7 @@ from scipy.spatial import cKDTree
 
 from tdcr_mdn.capture.protocol import within_total_pull
 from tdcr_mdn.errors import TdcrError
-from tdcr_mdn.mdn.train import TrainedModel
+from tdcr_mdn.mdn.trained import TrainedModel
 from tdcr_mdn.planning.environment import Environment
 
 

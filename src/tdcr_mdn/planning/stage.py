@@ -14,10 +14,10 @@ from typing import Any
 import numpy as np
 
 from tdcr_mdn.mdn.fast import FastGMM
-from tdcr_mdn.mdn.train import TrainedModel
+from tdcr_mdn.mdn.gmm import GaussianMixture
+from tdcr_mdn.mdn.trained import TrainedModel
 from tdcr_mdn.planning.collision import (
     DEFAULT_RADIUS,
-    GaussianMixture,
     MonteCarlo,
     monte_carlo_trajectory,
     state_bound,
@@ -66,8 +66,7 @@ class StateBound:
         state_bound(self.gmm(limits.mean(axis=1)), environment, radius)
 
     def gmm(self, q: np.ndarray) -> GaussianMixture:
-        weights, means, _ = self.fast(np.asarray(q, dtype=float))
-        return GaussianMixture(weights.copy(), means.copy(), self.fast.precision_factors())
+        return self.fast.mixture(np.asarray(q, dtype=float))
 
     def __call__(self, q: np.ndarray) -> float:
         began = time.perf_counter()
@@ -311,7 +310,7 @@ def run_planning(
             "there is no stochastic robot to drive along the plans"
         )
     home = np.zeros(model.n_tendons)
-    samples = model.sample(home, settings.fig6_samples, np.random.default_rng(planner.seed))
+    samples = model.gmm(home).sample(settings.fig6_samples, np.random.default_rng(planner.seed))
     tips = {k: np.array(v["tips"]) for k, v in report["trajectories"].items()}
     plot_fig6(environment, samples, fig6, tips)
     plot_fig7(report, fig7)
