@@ -4,7 +4,6 @@
   path) and the SLSQP solve (:class:`LikelihoodIK`);
 - :mod:`~tdcr_mdn.ik.support`: the data's support the answers stay in (:class:`Support`);
 - :mod:`~tdcr_mdn.ik.mixture`: the mixture's density and its gradient, compiled;
-- :mod:`~tdcr_mdn.ik.clouds`: reading and checking desired clouds;
 - :mod:`~tdcr_mdn.ik.baselines`: the nearest training configuration, the simulated robot and
   its tip-only IK, Chamfer and geometric errors;
 - :mod:`~tdcr_mdn.ik.stage`: the evaluation over a split, its summaries, the timing of the
@@ -20,7 +19,6 @@ from tdcr_mdn.ik.baselines import (
     chamfer_distance,
     geometric_errors,
 )
-from tdcr_mdn.ik.clouds import check_cloud, read_cloud
 from tdcr_mdn.ik.solver import IKSettings, IKSolution, LikelihoodIK
 from tdcr_mdn.ik.stage import (
     IKOutputs,
@@ -53,12 +51,10 @@ __all__ = [
     "SimulatedTruth",
     "Support",
     "chamfer_distance",
-    "check_cloud",
     "compare_solve_times",
     "evaluate_ik",
     "geometric_errors",
     "ik_metrics",
-    "read_cloud",
     "run_ik",
     "summarise_ik",
     "summarise_splits",

@@ -1,4 +1,5 @@
-"""Desired point clouds for inverse kinematics: reading them from files and checking them."""
+"""Point clouds from files (PLY, PCD, XYZ, PTS, .npy) and their check: finite (N, 3) points in
+metres; what IK reads as a desired cloud."""
 
 from __future__ import annotations
 
