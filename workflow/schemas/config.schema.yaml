@@ -411,7 +411,7 @@ properties:
       nearest_points: {type: integer, minimum: 1, maximum: 100000, default: 256, description: points per cloud of the nearest-training baseline (a tree per training configuration is kept)}
       nearest_shortlist: {type: integer, minimum: 1, maximum: 100000, default: 32, description: training clouds compared exactly by Chamfer distance}
       fig9_samples: {type: integer, minimum: 1, maximum: 1000000, default: 4000, description: points drawn per case of Fig. 9}
-      reference: {type: boolean, default: false, description: "solve with torch's autograd through the network (the reference path) instead of the compiled forward and backward pass (tdcr_mdn.mdn.fast.FastNetwork); the same answers up to rounding, several times slower"}
+      reference: {type: boolean, default: false, description: "solve with torch's autograd through the network (the reference path) instead of the compiled forward and backward pass (tdcr_mdn.mdn.fast_network.FastNetwork); the same answers up to rounding, several times slower"}
       timing_cases: {type: integer, minimum: 0, maximum: 100000, default: 32, description: "test cases solved once more by both paths, compiled and reference, one process, to report their times side by side (results/ik/summary.json timing; 0 = none)"}
   planning:
     type: object
