@@ -17,9 +17,8 @@ rule benchmark_cosserat:
         "results/logs/benchmark_cosserat.log",
     conda:
         ENV
-    # every core, so that no other job shares the machine while it measures (Snakemake caps
-    # threads at --cores; on a cluster the profile sets them)
-    threads: 256
+    # the whole machine, so that no other job shares it while it measures
+    threads: workflow.cores
     resources:
         mem_mb=1000,
         runtime=10,

@@ -41,13 +41,13 @@ rule timing:
         "results/benchmarks/rules/timing.tsv"
     conda:
         ENV
-    # every core, so that no other job shares the machine while it measures (Snakemake caps
-    # threads at --cores; on a cluster the profile sets them)
-    threads: 256
+    # the whole machine, so that no other job shares it while it measures
+    threads: workflow.cores
     resources:
         mem_mb=3000,
         runtime=10,
     params:
-        settings={**config["timing"], "seed": config["seed"]},
+        settings=config["timing"],
+        seed=config["seed"],
     script:
         "../../scripts/timing.py"
