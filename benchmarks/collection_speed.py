@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     schema = load_schema(REPO / "workflow" / "schemas" / "config.schema.yaml")
     config = validate(load_yaml(args.config), schema, args.config)
     rod = CosseratRod(load_robot_spec(REPO / config["robot"]))
-    settings = simulate.settings_from_config(config["simulation"], rod)
+    settings = simulate.SimulationSettings.from_config(config["simulation"], rod)
     plan = plan_captures(
         rod.spec, settings.grid, settings.starts_per_configuration, settings.shards, config["seed"]
     )

@@ -4,10 +4,7 @@ from tdcr_mdn.timing import benchmark_cosserat, format_cosserat_benchmark
 from tdcr_mdn.workflow import StageJob
 
 with StageJob(snakemake) as job:
-    p = job.params
-    report = benchmark_cosserat(
-        job.input.robot, samples=p.samples, warmup=p.warmup, path_step=p.path_step, seed=p.seed
-    )
+    report = benchmark_cosserat(job.input.robot, **job.params.settings, seed=job.params.seed)
     table = format_cosserat_benchmark(report)
     job.log.info("\n%s", table)
     job.write_text(job.output.table, table + "\n")

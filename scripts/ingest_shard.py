@@ -7,28 +7,31 @@ import os
 from tdcr_mdn.capture.raw import read_cameras_yaml, read_captures_csv
 from tdcr_mdn.ingest.register import apply_registration, read_registration
 from tdcr_mdn.ingest.shard import IngestOptions, ingest_shard
-from tdcr_mdn.io import atomic_file, write_json
-from tdcr_mdn.workflow import job_log
+from tdcr_mdn.io import atomic_file
+from tdcr_mdn.workflow import StageJob
 
-with job_log(snakemake) as log:
-    raw_dir = os.path.dirname(snakemake.input.captures)
-    captures = read_captures_csv(snakemake.input.captures)
+with StageJob(snakemake) as job:
     cameras = apply_registration(
-        read_cameras_yaml(snakemake.input.cameras),
-        read_registration(snakemake.input.registration),
-        snakemake.input.registration,
+        read_cameras_yaml(job.input.cameras),
+        read_registration(job.input.registration),
+        job.input.registration,
     )
-    shard = int(snakemake.wildcards.shard)
+    shard = int(job.wildcards.shard)
     points, stats = ingest_shard(
-        raw_dir, captures, cameras, shard, IngestOptions.from_config(snakemake.params.ingest), log
+        os.path.dirname(job.input.captures),
+        read_captures_csv(job.input.captures),
+        cameras,
+        shard,
+        IngestOptions.from_config(job.params.settings),
+        job.log,
     )
-    log.info(
+    job.log.info(
         "shard %d: %d points, %d frames, %d dropped by the crop",
         shard,
         len(points),
         stats.frames,
         stats.points_dropped_by_crop,
     )
-    with atomic_file(snakemake.output.points, "wb") as handle:
+    with atomic_file(job.output.points, "wb") as handle:
         points.to_parquet(handle, index=False, write_page_checksum=True)
-    write_json(snakemake.output.stats, {"shard": shard, **dataclasses.asdict(stats)})
+    job.write_json(job.output.stats, {"shard": shard, **dataclasses.asdict(stats)})

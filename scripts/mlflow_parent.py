@@ -8,12 +8,11 @@ from pathlib import Path
 
 import yaml
 
-from tdcr_mdn.io import write_json
 from tdcr_mdn.tracking import Tracker, git_commit, source_tags, tracking_uri
-from tdcr_mdn.workflow import job_log
+from tdcr_mdn.workflow import StageJob
 
-with job_log(snakemake) as log:
-    section = snakemake.params.mlflow
+with StageJob(snakemake) as job:
+    section = job.params.mlflow
     uri = tracking_uri(section["tracking_uri"])
     tracker = Tracker(
         uri, section["experiment"], artifact_root=Path("results/mlflow-artifacts").resolve()
@@ -39,15 +38,15 @@ with job_log(snakemake) as log:
         written = Path(folder) / "config.yaml"
         written.write_text(yaml.safe_dump(config, sort_keys=False))
         tracker.log_artifact(run_id, written)
-    log.info(
+    job.log.info(
         "tracking %s, experiment %s, new parent run %s (commit %s)",
         uri,
         tracker.experiment_id,
         run_id,
         commit or "none: not a git checkout",
     )
-    write_json(
-        snakemake.output.parent,
+    job.write_json(
+        job.output.parent,
         {
             "tracking_uri": uri,
             "experiment": section["experiment"],

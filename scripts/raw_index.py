@@ -8,23 +8,23 @@ import os
 import pandas as pd
 
 from tdcr_mdn.capture.raw import CameraRecord, write_cameras_yaml, write_captures_csv
-from tdcr_mdn.capture.simulate import calibrated_placements, settings_from_config
+from tdcr_mdn.capture.simulate import SimulationSettings, calibrated_placements
 from tdcr_mdn.capture.truth import write_camera_truth
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.robot import CosseratRod, load_robot_spec
-from tdcr_mdn.workflow import job_log
+from tdcr_mdn.workflow import StageJob
 
-with job_log(snakemake) as log:
-    rod = CosseratRod(load_robot_spec(snakemake.input.robot))
-    settings = settings_from_config(snakemake.params.simulation, rod)
-    captures = pd.concat([pd.read_csv(path) for path in snakemake.input.captures])
+with StageJob(snakemake) as job:
+    rod = CosseratRod(load_robot_spec(job.input.robot))
+    settings = SimulationSettings.from_config(job.params.settings, rod)
+    captures = pd.concat([pd.read_csv(path) for path in job.input.captures])
     captures = captures.sort_values("capture_id").reset_index(drop=True)
     if "set" not in captures.columns:
-        raise TdcrError(f"{snakemake.input.captures[0]}: no column set (a plan from before it?)")
-    write_captures_csv(snakemake.output.captures, captures)
-    raw_dir = os.path.dirname(snakemake.output.cameras)
+        raise TdcrError(f"{job.input.captures[0]}: no column set (a plan from before it?)")
+    write_captures_csv(job.output.captures, captures)
+    raw_dir = os.path.dirname(job.output.cameras)
     error = settings.calibration_error
-    calibrated = calibrated_placements(settings.placements, error, snakemake.params.seed)
+    calibrated = calibrated_placements(settings.placements, error, job.params.seed)
     records = [
         CameraRecord(
             name=placement.name,
@@ -33,22 +33,22 @@ with job_log(snakemake) as log:
                 shard: os.path.relpath(
                     os.path.join("results/raw/bags", f"{placement.name}_shard{shard}.bag"), raw_dir
                 )
-                for shard in snakemake.params.shards
+                for shard in job.params.shards
             },
             camera_to_robot=placement.camera_to_robot,
         )
         for placement in calibrated
     ]
-    write_cameras_yaml(snakemake.output.cameras, records)
+    write_cameras_yaml(job.output.cameras, records)
     write_camera_truth(
-        snakemake.output.camera_truth,
+        job.output.camera_truth,
         {p.name: p.camera_to_robot for p in settings.placements},
         {p.name: p.camera_to_robot for p in calibrated},
         {"translation": error.translation, "rotation_deg": error.rotation_deg},
     )
-    log.info(
+    job.log.info(
         "%d captures, %d cameras x %d shards",
         len(captures),
         len(records),
-        len(snakemake.params.shards),
+        len(job.params.shards),
     )

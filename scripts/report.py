@@ -1,17 +1,14 @@
 """Rule report: the self-contained HTML report, logged to the reproduction's MLflow run, which
 is FINISHED then (every stage that logs to it is done)."""
 
-import json
 from pathlib import Path
 
-from tdcr_mdn.io import write_text
 from tdcr_mdn.report.inputs import ReportInputs, gather
 from tdcr_mdn.report.page import render
-from tdcr_mdn.tracking import Tracker
-from tdcr_mdn.workflow import job_log
+from tdcr_mdn.workflow import StageJob
 
-with job_log(snakemake) as log:
-    i = snakemake.input
+with StageJob(snakemake) as job:
+    i = job.input
     figures = {
         "robot_model": i.robot_model,
         **({"hysteresis": i.hysteresis[0]} if i.hysteresis else {}),
@@ -38,24 +35,20 @@ with job_log(snakemake) as log:
         planning=Path(i.planning),
         calibration=Path(i.calibration),
         figures={k: Path(v) for k, v in figures.items()},
-        benchmarks=Path(snakemake.params.benchmarks),
-        snakefile=Path(snakemake.params.repo) / "Snakefile",
+        benchmarks=Path(job.params.benchmarks),
+        snakefile=Path(job.params.repo) / "Snakefile",
     )
     values = gather(inputs)
     page = render(
         values,
         inputs.figures,
-        ", ".join(snakemake.params.configfiles) or "config",
-        Path(snakemake.params.repo),
+        ", ".join(job.params.configfiles) or "config",
+        Path(job.params.repo),
     )
-    write_text(snakemake.output.report, page)
-    log.info("report: %d bytes, %d figures", len(page), len(figures))
-
-    parent = json.loads(open(i.parent).read())
-    tracker = Tracker(parent["tracking_uri"], parent["experiment"])
-    run_id = parent["parent_run_id"]
-    for path in figures.values():
-        tracker.log_artifact(run_id, path, "figures")
-    tracker.log_artifact(run_id, snakemake.output.report)
-    tracker.set_tag(run_id, "report", "report.html")
-    tracker.finish(run_id)
+    job.write_text(job.output.report, page)
+    job.log.info("report: %d bytes, %d figures", len(page), len(figures))
+    job.track(
+        artifacts={"figures": list(figures.values()), None: [job.output.report]},
+        tags={"report": "report.html"},
+    )
+    job.tracker.finish(job.run_id)

@@ -3,10 +3,9 @@
 import os
 
 from tdcr_mdn.capture.raw import validate_raw_directory
-from tdcr_mdn.io import write_json
-from tdcr_mdn.workflow import job_log
+from tdcr_mdn.workflow import StageJob
 
-with job_log(snakemake) as log:
-    summary = validate_raw_directory(os.path.dirname(snakemake.input.captures))
-    log.info("%s", summary)
-    write_json(snakemake.output.summary, summary)
+with StageJob(snakemake) as job:
+    summary = validate_raw_directory(os.path.dirname(job.input.captures))
+    job.log.info("%s", summary)
+    job.write_json(job.output.summary, summary)

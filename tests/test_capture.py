@@ -37,8 +37,8 @@ from tdcr_mdn.capture.raw import (
 from tdcr_mdn.capture.scene import Mesh, robot_mesh, surroundings
 from tdcr_mdn.capture.simulate import (
     CalibrationError,
+    SimulationSettings,
     calibrated_placements,
-    settings_from_config,
     simulate_shard,
 )
 from tdcr_mdn.capture.truth import read_camera_truth, write_camera_truth
@@ -85,7 +85,7 @@ def test_the_calibration_error_is_what_the_config_says(paper_rod, tmp_path):
     section = simulation_section(
         camera_calibration_error={"translation": 0.003, "rotation_deg": 0.4}
     )
-    settings = settings_from_config(section, paper_rod)
+    settings = SimulationSettings.from_config(section, paper_rod)
     assert settings.calibration_error == CalibrationError(0.003, 0.4)
     true = settings.placements
     written = calibrated_placements(true, settings.calibration_error, seed=0)
@@ -106,7 +106,7 @@ def test_the_calibration_error_is_what_the_config_says(paper_rod, tmp_path):
         for a, b in zip(exact, true, strict=True)
     )
     # the schema's default is not zero
-    default = settings_from_config(simulation_section(), paper_rod).calibration_error
+    default = SimulationSettings.from_config(simulation_section(), paper_rod).calibration_error
     assert default.translation > 0 and default.rotation_deg > 0
     # the true poses and the written ones go to the simulator's truth, and are read back
     path = tmp_path / "cameras.json"
@@ -191,14 +191,14 @@ def test_settings_refuse_cameras_that_do_not_see_the_robot(paper_rod):
         ]
     )
     with pytest.raises(TdcrError, match="camera cam: sees 0% of the straight robot"):
-        settings_from_config(away, paper_rod)
+        SimulationSettings.from_config(away, paper_rod)
     bent = simulation_section(
         cameras=[{"name": "cam", "serial": "1", "transform": np.diag([1.0, 2, 1, 1]).tolist()}]
     )
     with pytest.raises(TdcrError, match=r"cameras\[0\] \(cam\)\.transform: the 3x3 block"):
-        settings_from_config(bent, paper_rod)
+        SimulationSettings.from_config(bent, paper_rod)
     with pytest.raises(TdcrError, match=r"simulation\.shards: 99 is more than"):
-        settings_from_config(simulation_section(shards=99), paper_rod)
+        SimulationSettings.from_config(simulation_section(shards=99), paper_rod)
 
 
 def test_raw_files_round_trip_and_bad_ones_name_the_row(tmp_path):
@@ -295,7 +295,7 @@ def test_one_shard_is_reproducible_byte_for_byte(paper_rod, tmp_path):
     section = simulation_section(
         grid={"levels": 2, "max_total_pull": 0.05}, starts_per_configuration=2, shards=2
     )
-    settings = settings_from_config(section, paper_rod)
+    settings = SimulationSettings.from_config(section, paper_rod)
     plan = plan_captures(paper_rod.spec, settings.grid, 2, 2, seed=0)
     runs = []
     for run in ("a", "b"):

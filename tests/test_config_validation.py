@@ -16,7 +16,7 @@ import trimesh
 import yaml
 from conftest import PAPER_ROBOT, REPO
 
-from tdcr_mdn.capture.simulate import settings_from_config
+from tdcr_mdn.capture.simulate import SimulationSettings
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.planning.config import check_endpoints
 from tdcr_mdn.planning.environment import Environment, load_environment
@@ -143,14 +143,14 @@ def test_the_simulated_grid_is_bounded_before_it_is_built(paper_rod):
     section = validate(small_config(), SCHEMA, "config")["simulation"]
     section["grid"] = {"levels": 1000, "max_total_pull": 0.05}  # 10^12 configurations
     with pytest.raises(TdcrError, match=r"simulation\.grid\.levels: 1000 over 4 tendons .* 1e\+12"):
-        settings_from_config(section, paper_rod)
+        SimulationSettings.from_config(section, paper_rod)
 
 
 def test_depth_units_must_hold_the_depth_range_in_16_bits(paper_rod):
     section = validate(small_config(), SCHEMA, "config")["simulation"]
     section["camera_model"]["depth_units"] = 1e-6  # 0.5 m would be 500,000 units
     with pytest.raises(TdcrError, match=r"depth_units: 1e-06 m per unit puts noise\.max_range"):
-        settings_from_config(section, paper_rod)
+        SimulationSettings.from_config(section, paper_rod)
 
 
 def test_start_and_goal_are_checked_against_the_tendon_limits(paper_spec):

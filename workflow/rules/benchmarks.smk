@@ -23,7 +23,7 @@ rule benchmark_cosserat:
         mem_mb=1000,
         runtime=10,
     params:
-        **config["benchmarks"]["cosserat"],
+        settings=config["benchmarks"]["cosserat"],
         seed=config["seed"],
     script:
         "../../scripts/benchmark_cosserat.py"

@@ -7,7 +7,7 @@ import numpy as np
 from snakemake.utils import min_version
 
 from tdcr_mdn.capture.protocol import offgrid_from_config
-from tdcr_mdn.capture.simulate import settings_from_config
+from tdcr_mdn.capture.simulate import SimulationSettings
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.ik import IKStageSettings
 from tdcr_mdn.ingest.dataset import split_configurations
@@ -51,7 +51,7 @@ def _validated_config():
         spec = load_robot_spec(repo_path(checked["robot"]))
         grid = None
         if checked["raw"]["source"] == "simulate":
-            grid = settings_from_config(checked["simulation"], CosseratRod(spec)).grid
+            grid = SimulationSettings.from_config(checked["simulation"], CosseratRod(spec)).grid
             # the off-grid draw fails for a support too small (a grid too fine): now, not later
             offgrid_from_config(spec, grid, checked["simulation"], checked["seed"])
         elif not Path(checked["raw"]["source"]).is_dir():

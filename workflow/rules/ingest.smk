@@ -53,7 +53,7 @@ rule ingest_shard:
         mem_mb=3000,
         runtime=30,
     params:
-        ingest=config["ingest"],
+        settings=config["ingest"],
     script:
         "../../scripts/ingest_shard.py"
 
@@ -80,7 +80,7 @@ rule build_dataset:
         mem_mb=8000,
         runtime=30,
     params:
-        ingest=config["ingest"],
+        settings=config["ingest"],
         seed=config["seed"],
     script:
         "../../scripts/build_dataset.py"

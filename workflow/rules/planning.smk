@@ -48,7 +48,6 @@ rule planning:
         max_total_pull=config["simulation"]["grid"]["max_total_pull"],
         # the robot's own collision rate needs the simulator that made the data
         simulate=SIMULATE,
-        raw=RAW_DIR,
         robot_effects=config["simulation"]["robot_effects"],
     script:
         "../../scripts/planning.py"

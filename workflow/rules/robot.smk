@@ -23,8 +23,7 @@ rule robot_model:
         mem_mb=1000,
         runtime=10,
     params:
-        pull_fractions=config["robot_model"]["pull_fractions"],
-        workspace_samples=config["robot_model"]["workspace_samples"],
+        settings=config["robot_model"],
         # the collection's support: the workspace is sampled where the data lies
         max_total_pull=config["simulation"]["grid"]["max_total_pull"],
         seed=config["seed"],

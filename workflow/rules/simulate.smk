@@ -15,7 +15,7 @@ rule collection_plan:
     conda:
         ENV
     params:
-        simulation=config["simulation"],
+        settings=config["simulation"],
         seed=config["seed"],
     script:
         "../../scripts/collection_plan.py"
@@ -43,7 +43,7 @@ rule simulate_shard:
         mem_mb=1500,
         runtime=30,
     params:
-        simulation=config["simulation"],
+        settings=config["simulation"],
         seed=config["seed"],
         cameras=CAMERA_NAMES,
     script:
@@ -72,7 +72,7 @@ rule raw_index:
     conda:
         ENV
     params:
-        simulation=config["simulation"],
+        settings=config["simulation"],
         shards=SHARDS,
         seed=config["seed"],
     script:
@@ -97,7 +97,7 @@ rule hysteresis_figure:
     conda:
         ENV
     params:
-        simulation=config["simulation"],
+        settings=config["simulation"],
         seed=config["seed"],
     script:
         "../../scripts/hysteresis_figure.py"

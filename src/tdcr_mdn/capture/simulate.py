@@ -200,6 +200,12 @@ def simulate_shard(
     return captures, truth
 
 
+# configurations of the full grid (levels per tendon multiplied) at most: it is built in memory
+# before the max_total_pull filter (the paper's is 8^4 = 4096)
+MAX_GRID = 1_000_000
+DEPTH_MAX = 65535  # the largest depth a 16-bit image holds, in depth units
+
+
 @dataclass(frozen=True)
 class SimulationSettings:
     """The ``simulation`` section of the workflow config, parsed and checked. ``placements``
@@ -217,55 +223,49 @@ class SimulationSettings:
     capture_period: float
     calibration_error: CalibrationError = CalibrationError(0.0, 0.0)
 
+    @classmethod
+    def from_config(cls, section: Mapping[str, Any], rod: CosseratRod) -> SimulationSettings:
+        """Parse and check everything before any work starts: the grid is not empty and not too
+        large to build, the shards fit it, every camera pose is rigid and sees the robot (the
+        schema has checked each value's type and range)."""
+        from tdcr_mdn.capture.protocol import configuration_grid
 
-# configurations of the full grid (levels per tendon multiplied) at most: it is built in memory
-# before the max_total_pull filter (the paper's is 8^4 = 4096)
-MAX_GRID = 1_000_000
-DEPTH_MAX = 65535  # the largest depth a 16-bit image holds, in depth units
-
-
-def settings_from_config(section: Mapping[str, Any], rod: CosseratRod) -> SimulationSettings:
-    """Parse and check everything before any work starts: the grid is not empty and not too
-    large to build, the shards fit it, every camera pose is rigid and sees the robot (the
-    schema has checked each value's type and range)."""
-    from tdcr_mdn.capture.protocol import configuration_grid
-
-    levels, m = section["grid"]["levels"], rod.spec.n_tendons
-    size = levels**m if isinstance(levels, int) else math.prod(levels)
-    if size > MAX_GRID and (isinstance(levels, int) or len(levels) == m):
-        raise TdcrError(
-            f"simulation.grid.levels: {levels} over {m} tendons makes a grid of {size:.3g} "
-            f"configurations, more than {MAX_GRID:,} (the grid is built in memory)"
+        levels, m = section["grid"]["levels"], rod.spec.n_tendons
+        size = levels**m if isinstance(levels, int) else math.prod(levels)
+        if size > MAX_GRID and (isinstance(levels, int) or len(levels) == m):
+            raise TdcrError(
+                f"simulation.grid.levels: {levels} over {m} tendons makes a grid of {size:.3g} "
+                f"configurations, more than {MAX_GRID:,} (the grid is built in memory)"
+            )
+        grid = configuration_grid(rod.spec, levels, section["grid"]["max_total_pull"])
+        if section["shards"] > len(grid):
+            raise TdcrError(
+                f"simulation.shards: {section['shards']} is more than the "
+                f"{len(grid)} configurations of the grid"
+            )
+        model = camera_model_from_config(section["camera_model"])
+        if model.noise.max_range / model.depth_units > DEPTH_MAX:
+            raise TdcrError(
+                f"simulation.camera_model.depth_units: {model.depth_units} m per unit puts "
+                f"noise.max_range ({model.noise.max_range} m) beyond the {DEPTH_MAX} units of a "
+                "16-bit depth image"
+            )
+        placements = camera_placements(section["cameras"])
+        check_cameras_see_robot(rod, model, placements)
+        if section["frames_per_capture"] / model.fps > section["capture_period"]:
+            raise TdcrError(
+                f"simulation.capture_period: {section['capture_period']} s is shorter than "
+                f"{section['frames_per_capture']} frames at {model.fps} fps"
+            )
+        return cls(
+            effects=RobotEffects.from_config(section["robot_effects"], rod.spec.n_tendons),
+            model=model,
+            placements=placements,
+            scene=dict(section["scene"]),
+            grid=grid,
+            starts_per_configuration=section["starts_per_configuration"],
+            shards=section["shards"],
+            frames_per_capture=section["frames_per_capture"],
+            capture_period=section["capture_period"],
+            calibration_error=CalibrationError(**section["camera_calibration_error"]),
         )
-    grid = configuration_grid(rod.spec, levels, section["grid"]["max_total_pull"])
-    if section["shards"] > len(grid):
-        raise TdcrError(
-            f"simulation.shards: {section['shards']} is more than the "
-            f"{len(grid)} configurations of the grid"
-        )
-    model = camera_model_from_config(section["camera_model"])
-    if model.noise.max_range / model.depth_units > DEPTH_MAX:
-        raise TdcrError(
-            f"simulation.camera_model.depth_units: {model.depth_units} m per unit puts "
-            f"noise.max_range ({model.noise.max_range} m) beyond the {DEPTH_MAX} units of a "
-            "16-bit depth image"
-        )
-    placements = camera_placements(section["cameras"])
-    check_cameras_see_robot(rod, model, placements)
-    if section["frames_per_capture"] / model.fps > section["capture_period"]:
-        raise TdcrError(
-            f"simulation.capture_period: {section['capture_period']} s is shorter than "
-            f"{section['frames_per_capture']} frames at {model.fps} fps"
-        )
-    return SimulationSettings(
-        effects=RobotEffects.from_config(section["robot_effects"], rod.spec.n_tendons),
-        model=model,
-        placements=placements,
-        scene=dict(section["scene"]),
-        grid=grid,
-        starts_per_configuration=section["starts_per_configuration"],
-        shards=section["shards"],
-        frames_per_capture=section["frames_per_capture"],
-        capture_period=section["capture_period"],
-        calibration_error=CalibrationError(**section["camera_calibration_error"]),
-    )

@@ -4,6 +4,7 @@ their bounds."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -44,6 +45,15 @@ class TrainSettings:
     learning_rate_schedule: str = "cosine"
     seed: int = 0  # the network's initialisation and the minibatches
     validation_seed: int | None = None  # the validation split (None: the same as seed)
+
+    @classmethod
+    def from_config(
+        cls, section: dict[str, Any], seed: int, components: int, validation_seed: int
+    ) -> TrainSettings:
+        """One model of the sweep: ``section`` one combination's settings
+        (:func:`tdcr_mdn.mdn.sweep.expand_sweep`), K = ``components``, ``seed`` the model's,
+        ``validation_seed`` the validation split's (the same for every seed)."""
+        return cls(components=components, seed=seed, validation_seed=validation_seed, **section)
 
     @property
     def split_seed(self) -> int:
