@@ -13,7 +13,8 @@ import pytest
 import torch
 from conftest import PAPER_ROBOT, run_cli
 
-from tdcr_mdn.cli import _print_json, main
+from tdcr_mdn.cli import main
+from tdcr_mdn.cli_commands import print_json
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.ingest.dataset import write_dataset
 from tdcr_mdn.io import atomic_file, atomic_folder
@@ -196,7 +197,7 @@ def test_a_diverging_cosserat_solve_is_an_error_not_nan(capsys, load, named, inp
 
 def test_json_output_never_holds_nan(capsys):
     with pytest.raises(TdcrError, match="not finite; nothing printed"):
-        _print_json({"nll": float("nan")})
+        print_json({"nll": float("nan")})
     assert capsys.readouterr().out == ""
 
 

@@ -1,4 +1,5 @@
-"""The ``tdcr-mdn`` command line: one entry point, one subcommand per capability.
+"""The ``tdcr-mdn`` command line: one entry point, one subcommand per capability (the parser
+here, the commands in :mod:`tdcr_mdn.cli_commands`).
 
 Errors a user can cause print one line, ``tdcr-mdn: error: ...``, and exit with status 2, with
 nothing on stdout and no partial file; results go to stdout as JSON, never with NaN or infinity.
@@ -7,11 +8,12 @@ nothing on stdout and no partial file; results go to stdout as JSON, never with 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from collections.abc import Sequence
 
+from tdcr_mdn import cli_commands
+from tdcr_mdn.cli_commands import parse_cap, positive_number
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.mdn.calibration import POINTS_PER_CONFIGURATION as CALIBRATION_POINTS
 from tdcr_mdn.mdn.calibration import SAMPLES as CALIBRATION_SAMPLES
@@ -54,26 +56,6 @@ def _integer(low: int, high: int | None = None, why: str = ""):
     return parse
 
 
-def _positive_number(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not (value > 0 and value < float("inf")):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a positive finite number")
-    return value
-
-
-def _print_json(data: object, compact: bool = False) -> None:
-    """Print data as JSON on stdout, whole or not at all: TdcrError when it holds a number
-    that is not finite."""
-    try:
-        text = json.dumps(data, indent=None if compact else 1, allow_nan=False)
-    except ValueError:
-        raise TdcrError("the result holds a number that is not finite; nothing printed") from None
-    sys.stdout.write(text + "\n")
-
-
 def _number_list(text: str) -> list[float]:
     try:
         values = [float(part) for part in text.split(",") if part.strip()]
@@ -100,205 +82,10 @@ def _join_negative_values(argv: Sequence[str]) -> list[str]:
     return out
 
 
-def _robot_shape(args: argparse.Namespace) -> int:
-    from tdcr_mdn.robot import CosseratRod, load_robot_spec
-
-    rod = CosseratRod(load_robot_spec(args.robot))
-    loads = {"gravity": args.gravity, "tip_force": args.tip_force, "tip_moment": args.tip_moment}
-    if args.tensions is not None:
-        shape = rod.solve_tensions(args.tensions, **loads)
-    else:
-        shape = rod.solve_displacements(args.displacements, **loads)
-    _print_json(shape.to_json(), args.compact)
-    return 0
-
-
-def _bag_to_points(args: argparse.Namespace) -> int:
-    from tdcr_mdn.ingest.pointcloud import bag_to_points
-    from tdcr_mdn.io import write_ply
-
-    # Refused before reading: the PLY would replace the recording, or fail after the read.
-    if os.path.isdir(args.out):
-        raise TdcrError(f"{args.out}: is a folder; OUT.ply must be a file's path")
-    if (
-        os.path.exists(args.out)
-        and os.path.exists(args.bag)
-        and os.path.samefile(args.bag, args.out)
-    ):
-        raise TdcrError(f"{args.out}: is the input recording {args.bag}; give another OUT.ply")
-    points, summary = bag_to_points(args.bag, args.frame)
-    write_ply(args.out, points)
-    _print_json({**summary, "out": args.out})
-    return 0
-
-
-def _check_model_out(out: str, dataset: str) -> None:
-    """TdcrError unless ``out`` may become a model folder: not the dataset, nor holding it or
-    inside it, and new, empty or an earlier model folder, where an output can be written."""
-    from tdcr_mdn.io import check_replaceable, check_writable
-    from tdcr_mdn.mdn.trained import MODEL_FILES
-
-    target, data = os.path.realpath(out), os.path.realpath(dataset)
-    if target == data or data.startswith(target + os.sep):
-        raise TdcrError(f"--out {out}: holds the dataset {dataset}; give another folder")
-    if target.startswith(data + os.sep):
-        raise TdcrError(f"--out {out}: is inside the dataset {dataset}; give another folder")
-    check_replaceable(out, MODEL_FILES, "model folder")
-    check_writable(out)
-
-
-def _pipeline_config(path: str | None) -> dict:
-    """The pipeline config at ``path`` (None: an empty one), validated against the project's
-    schema, whose defaults fill every key left out: the one source of the CLI's defaults."""
-    from tdcr_mdn.schema import load_schema, load_yaml, validate
-
-    schema = os.path.normpath(
-        os.path.join(os.path.dirname(__file__), "../../workflow/schemas/config.schema.yaml")
-    )
-    if not os.path.isfile(schema):
-        raise TdcrError(f"{schema}: the config schema is missing (a checkout of the project)")
-    source = path or "the schema's defaults"
-    return validate(load_yaml(path) if path else {}, load_schema(schema), source)
-
-
-def _train(args: argparse.Namespace) -> int:
-    from dataclasses import fields
-
-    from tdcr_mdn.mdn.data import load_split, robot_limits
-    from tdcr_mdn.mdn.settings import TrainSettings
-    from tdcr_mdn.mdn.train import train
-    from tdcr_mdn.mdn.trained import save_model
-
-    # the pipeline's defaults (the schema's train section), each flag given replacing its own
-    names = {f.name for f in fields(TrainSettings)} - {"components", "seed", "validation_seed"}
-    defaults = {k: v for k, v in _pipeline_config(None)["train"].items() if k in names}
-    overrides = {
-        k: v
-        for k, v in {
-            "epochs": args.epochs,
-            "hidden": args.hidden,
-            "depth": args.depth,
-            "learning_rate": args.learning_rate,
-            "learning_rate_schedule": args.learning_rate_schedule,
-            "patience": args.patience,
-            "points_per_configuration": args.points_per_configuration,
-            "batch_configurations": args.batch_configurations,
-        }.items()
-        if v is not None
-    }
-    settings = TrainSettings(components=args.components, seed=args.seed, **defaults | overrides)
-    _check_model_out(args.out, args.dataset)  # before the training, which may take long
-    data, metadata = load_split(args.dataset, "train")
-    model = train(data, robot_limits(metadata), settings, threads=args.threads)
-    save_model(model, args.out)
-    _print_json(
-        {
-            "model": args.out,
-            "components": settings.components,
-            "best_val_nll": model.history["best_val_nll"],
-            "best_epoch": model.history["best_epoch"],
-            "train_seconds": model.history["train_seconds"],
-        }
-    )
-    return 0
-
-
-def _evaluate(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from tdcr_mdn.mdn.calibration import calibration
-    from tdcr_mdn.mdn.data import load_split
-    from tdcr_mdn.mdn.train import dataset_nll
-    from tdcr_mdn.mdn.trained import check_tendons, load_model
-
-    model = load_model(args.model)
-    data, metadata = load_split(args.dataset, args.split)
-    check_tendons(model, metadata["n_tendons"], f"{args.dataset}/dataset.json")
-    nll, points = dataset_nll(model, data)
-    coverage = calibration(
-        model,
-        data,
-        np.random.default_rng(args.seed),
-        args.calibration_samples,
-        args.calibration_points,
-    )
-    _print_json(
-        {
-            "nll": nll,
-            "points": points,
-            "configurations": len(data),
-            "split": args.split,
-            "units": "nats per point, metres",
-            "calibration": coverage,
-        }
-    )
-    return 0
-
-
-def _gmm(args: argparse.Namespace) -> int:
-    from tdcr_mdn.mdn.trained import load_model
-
-    model = load_model(args.model)
-    _print_json(model.gmm(model.check_displacements(args.displacements)).to_json())
-    return 0
-
-
-def _cap(text: str) -> float | None:
-    """--max-total-pull: a positive number of metres, or "none" for no cap."""
-    return None if text.strip().lower() == "none" else _positive_number(text)
-
-
 def _cap_text(text: str) -> str:
     """--max-total-pull checked, kept as given (None, its default, means the config's)."""
-    _cap(text)
+    parse_cap(text)
     return text
-
-
-def _ik(args: argparse.Namespace) -> int:
-    from dataclasses import fields
-
-    import numpy as np
-
-    from tdcr_mdn.ik import IKSettings, LikelihoodIK, Support
-    from tdcr_mdn.ingest.clouds import read_cloud
-    from tdcr_mdn.mdn.trained import load_model
-
-    # the stage's settings and support: a pipeline config's (the schema's defaults fill the rest)
-    config = _pipeline_config(args.config)
-    names = {f.name for f in fields(IKSettings)} - {"seed"}
-    options = {k: v for k, v in config["ik"].items() if k in names}
-    if args.reference:
-        options["reference"] = True
-    cap = config["simulation"]["grid"]["max_total_pull"]
-    if args.max_total_pull is not None:
-        cap = _cap(args.max_total_pull)
-    points = read_cloud(args.points)
-    model = load_model(args.model)
-    support = Support(model.normalisation.limits, cap)
-    solver = LikelihoodIK(model, IKSettings(**options, seed=args.seed), support)
-    solution = solver.solve(points, rng=np.random.default_rng(args.seed))
-    _print_json(solution.to_json())
-    return 0
-
-
-def _collision_probability(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from tdcr_mdn.mdn.gmm import GaussianMixture
-    from tdcr_mdn.planning.collision import monte_carlo_state, state_bound
-    from tdcr_mdn.planning.environment import load_environment
-
-    gmm = GaussianMixture.read_json(args.gmm)
-    environment = load_environment(args.mesh, args.free_space, None, check_base=False)
-    bound, per_component = state_bound(gmm, environment, args.ball_radius)
-    answer = {"bound": bound, "per_component": per_component.tolist(), "monte_carlo": None}
-    if args.samples > 0:
-        rng = np.random.default_rng(args.seed)
-        mc = monte_carlo_state(gmm, environment, args.samples, rng)
-        answer["monte_carlo"] = mc.estimate
-        answer["monte_carlo_interval"] = [mc.low, mc.high]
-    _print_json(answer)
-    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -347,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="external moment at the tip, base frame, N m",
     )
     shape.add_argument("--compact", action="store_true", help="print JSON on one line")
-    shape.set_defaults(handler=_robot_shape)
+    shape.set_defaults(handler=cli_commands.robot_shape_command)
 
     bag = commands.add_parser(
         "bag-to-points",
@@ -364,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
     bag.add_argument("bag", metavar="BAG", help="RealSense .bag or .db3 (with or without colour)")
     bag.add_argument("out", metavar="OUT.ply", help="where to write the points (not BAG)")
     bag.add_argument("--frame", type=_integer(0), metavar="N", help="only the frame numbered N")
-    bag.set_defaults(handler=_bag_to_points)
+    bag.set_defaults(handler=cli_commands.bag_to_points_command)
 
     tr = commands.add_parser(
         "train",
@@ -399,7 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=1,
         help=f"torch's threads, 1 to {cores}",
     )
-    tr.set_defaults(handler=_train)
+    tr.set_defaults(handler=cli_commands.train_command)
 
     ev = commands.add_parser("evaluate", help="mean NLL per point of a model on a dataset (JSON)")
     ev.add_argument("--model", required=True, metavar="MODEL_DIR")
@@ -418,12 +205,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="measured points per configuration for the calibration",
     )
     ev.add_argument("--seed", type=_integer(0, MAX_SEED), default=0, help="the calibration's draws")
-    ev.set_defaults(handler=_evaluate)
+    ev.set_defaults(handler=cli_commands.evaluate_command)
 
     gm = commands.add_parser("gmm", help="the Gaussian mixture at one configuration (JSON, m)")
     gm.add_argument("--model", required=True, metavar="MODEL_DIR")
     gm.add_argument("--displacements", required=True, type=_number_list, metavar="D1,D2,...")
-    gm.set_defaults(handler=_gmm)
+    gm.set_defaults(handler=cli_commands.gmm_command)
 
     ik = commands.add_parser(
         "ik",
@@ -464,7 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="torch's autograd through the network instead of the compiled pass (slower)",
     )
-    ik.set_defaults(handler=_ik)
+    ik.set_defaults(handler=cli_commands.ik_command)
 
     cp = commands.add_parser(
         "collision-probability",
@@ -490,9 +277,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=100_000,
         help="Monte Carlo samples (0: none; default 1e5, at most 1e8)",
     )
-    cp.add_argument("--ball-radius", type=_positive_number, default=6.0, help=argparse.SUPPRESS)
+    cp.add_argument("--ball-radius", type=positive_number, default=6.0, help=argparse.SUPPRESS)
     cp.add_argument("--seed", type=_integer(0, MAX_SEED), default=0)
-    cp.set_defaults(handler=_collision_probability)
+    cp.set_defaults(handler=cli_commands.collision_probability_command)
     return parser
 
 
