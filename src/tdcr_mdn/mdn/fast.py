@@ -2,8 +2,10 @@
 
 Torch spends tens of microseconds per call on dispatch for a network this small; the same
 arithmetic in a numba-compiled loop takes a few. :class:`FastGMM` copies a trained model's
-weights and returns the mixture in metres, equal to ``TrainedModel.gmm`` up to float32 rounding
-(it computes in float32, as torch does for this network; the outputs are float64 arrays).
+weights and returns the mixture in metres (:meth:`FastGMM.mixture`, a
+:class:`~tdcr_mdn.mdn.gmm.GaussianMixture`), equal to ``TrainedModel.gmm`` up to float32
+rounding (it computes in float32, as torch does for this network; the outputs are float64
+arrays). The float64 network with its input gradient is :mod:`tdcr_mdn.mdn.fast_network`.
 
 Where the time goes, for the paper-scale network (4 -> 3 x 128 -> 100, K = 10): about half of
 the 4-4.5 µs is the floor that ``benchmarks/mdn_speed.py`` measures, numba's dispatch and one
