@@ -3,7 +3,7 @@ robot's own collision rate (simulated raw data only); Figs. 6-7; MLflow."""
 
 import os
 
-from tdcr_mdn.mdn.train import load_model
+from tdcr_mdn.mdn.trained import load_model
 from tdcr_mdn.planning.config import environment_from_config
 from tdcr_mdn.planning.stage import PlanningStageSettings, run_planning
 from tdcr_mdn.robot import CosseratRod, load_robot_spec

@@ -6,7 +6,8 @@ through one MLflow server backed by a database.
 
 Needs root and Debian's slurm-wlm, slurmdbd, munge and mariadb-server (tools/setup-system.sh,
 which .ci/run calls).
-Outside CI a machine without them skips this test, saying so; in CI it must run.
+Outside CI a machine without them skips this test, saying so; in CI it must run. The profile
+itself is checked everywhere: it leaves resources to the rules.
 """
 
 from __future__ import annotations
@@ -31,10 +32,37 @@ if missing:
     reason = f"{', '.join(missing)} not installed (tools/setup-system.sh as root)"
 elif os.geteuid() != 0:
     reason = "starting a SLURM cluster needs root"
-if reason and not os.environ.get("CI"):
-    pytest.skip(reason, allow_module_level=True)
+# in CI the cluster test must run; elsewhere a machine without SLURM skips it, saying so
+needs_cluster = pytest.mark.skipif(
+    bool(reason) and not os.environ.get("CI"), reason=reason or "SLURM installed"
+)
+PROFILE = REPO / "workflow" / "profiles" / "slurm" / "profile.yaml"
 
-pytestmark = pytest.mark.slow
+
+def rule_text(name: str) -> str:
+    """The text of rule ``name`` in workflow/rules/*.smk."""
+    for path in sorted((REPO / "workflow" / "rules").glob("*.smk")):
+        text = path.read_text()
+        start = text.find(f"\nrule {name}:\n")
+        if start >= 0:
+            end = text.find("\nrule ", start + 1)
+            return text[start : end if end >= 0 else len(text)]
+    raise AssertionError(f"no rule {name}")
+
+
+def test_the_profile_sets_only_what_a_cluster_needs():
+    """Resources live in the rules; the profile adds defaults for rules that name none, and
+    sizes (set-threads) only the jobs that take the whole machine (threads: workflow.cores),
+    within its cores."""
+    profile = yaml.safe_load(PROFILE.read_text())
+    assert "set-resources" not in profile
+    whole_machine = {
+        name: threads
+        for name, threads in profile["set-threads"].items()
+        if "threads: workflow.cores" in rule_text(name)
+    }
+    assert whole_machine == profile["set-threads"]
+    assert max(whole_machine.values()) <= profile["cores"]
 
 
 @pytest.fixture
@@ -67,15 +95,15 @@ def tracking_server(tmp_path):
 
 def site_profile(folder: Path, account: str) -> Path:
     """The shipped SLURM profile with the one edit its comments ask of a site: the account."""
-    profile = yaml.safe_load(
-        (REPO / "workflow" / "profiles" / "slurm" / "profile.yaml").read_text()
-    )
+    profile = yaml.safe_load(PROFILE.read_text())
     profile["default-resources"]["slurm_account"] = account
     folder.mkdir()
     (folder / "profile.yaml").write_text(yaml.safe_dump(profile))
     return folder
 
 
+@needs_cluster
+@pytest.mark.slow
 def test_the_small_config_runs_end_to_end_on_slurm(tmp_path, cluster, tracking_server):
     workdir = tmp_path / "work"
     env = os.environ | {"SLURM_CONF": str(cluster), "MLFLOW_TRACKING_URI": tracking_server}

@@ -41,7 +41,7 @@ rule ik:
     threads: 2
     resources:
         mem_mb=6000,
-        runtime=20,
+        runtime=30,
     params:
         settings=config["ik"],
         robot_effects=config["simulation"]["robot_effects"],

@@ -112,6 +112,7 @@ rule dataset_figures:
         ENV
     resources:
         mem_mb=8000,
+        runtime=15,
     params:
         seed=config["seed"],
     script:

@@ -37,6 +37,9 @@ rule report:
         "results/logs/report.log",
     conda:
         ENV
+    resources:
+        mem_mb=2000,
+        runtime=10,
     params:
         benchmarks="results/benchmarks/rules",
         configfiles=[str(f) for f in workflow.configfiles],

@@ -14,6 +14,9 @@ rule collection_plan:
         "results/benchmarks/rules/collection_plan.tsv"
     conda:
         ENV
+    resources:
+        mem_mb=1000,
+        runtime=10,
     params:
         settings=config["simulation"],
         seed=config["seed"],

@@ -45,7 +45,7 @@ rule timing:
     threads: workflow.cores
     resources:
         mem_mb=3000,
-        runtime=10,
+        runtime=15,
     params:
         settings=config["timing"],
         seed=config["seed"],

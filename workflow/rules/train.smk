@@ -86,6 +86,9 @@ rule select_model:
         "results/benchmarks/rules/select_model.tsv"
     conda:
         ENV
+    resources:
+        mem_mb=2000,
+        runtime=10,
     params:
         tolerance=config["train"]["selection_tolerance"],
         registered_model=config["mlflow"]["registered_model"],
@@ -113,6 +116,7 @@ rule fig5:
         ENV
     resources:
         mem_mb=6000,
+        runtime=15,
     params:
         samples=config["train"]["fig5_samples"],
         seed=config["seed"],

@@ -6,11 +6,14 @@
 #   snakemake --workflow-profile workflow/profiles/slurm
 #
 # Jobs run where the cluster puts them and share the working directory; they report to the one
-# tracking server instead of writing a SQLite file from many nodes. Threads, memory (MB) and
-# runtime (minutes) per rule are below, sized from the paper-scale run's benchmark files with
-# headroom; add your site's partition and account under default-resources (or pass
-# --slurm-no-account). The plugin follows jobs with sacct; a cluster without accounting can use
-# --slurm-status-command squeue (with MinJobAge of a few minutes at least).
+# tracking server instead of writing a SQLite file from many nodes. Each rule's threads, memory
+# (MB) and runtime (minutes) are in its rule file (workflow/rules/); this profile only sets what
+# a cluster needs besides: the resources of a rule that names none (default-resources; add your
+# site's partition and account there, or pass --slurm-no-account), and the threads of the two
+# jobs that take a whole machine (threads: workflow.cores in their rules), which here take a
+# whole (small) node. `cores` is the machine size those rules read and the most threads a job
+# may take (the cluster, not Snakemake, schedules the jobs). The plugin follows jobs with sacct; a cluster without
+# accounting can use --slurm-status-command squeue (with MinJobAge of a few minutes at least).
 executor: slurm
 jobs: 50
 latency-wait: 60
@@ -22,24 +25,7 @@ default-resources:
   runtime: 30
   # slurm_partition: "<partition>"
   # slurm_account: "<account>"
+cores: 256
 set-threads:
-  simulate_shard: 1
-  ingest_shard: 1
-  train_model: 1
-  timing: 2          # measures on a whole (small) node: the single calls use one core
-  ik: 2
-  planning: 1
+  timing: 2          # a whole (small) node: the single calls use one core, the batches both
   benchmark_cosserat: 1
-set-resources:
-  collection_plan: {mem_mb: 1000, runtime: 10}
-  simulate_shard: {mem_mb: 1500, runtime: 30}
-  ingest_shard: {mem_mb: 3000, runtime: 30}
-  build_dataset: {mem_mb: 8000, runtime: 30}
-  dataset_figures: {mem_mb: 8000, runtime: 15}
-  train_model: {mem_mb: 4000, runtime: 60}
-  select_model: {mem_mb: 2000, runtime: 10}
-  fig5: {mem_mb: 6000, runtime: 15}
-  timing: {mem_mb: 3000, runtime: 15}
-  ik: {mem_mb: 6000, runtime: 30}
-  planning: {mem_mb: 3000, runtime: 15}
-  report: {mem_mb: 2000, runtime: 10}
