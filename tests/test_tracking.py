@@ -25,12 +25,12 @@ from tdcr_mdn.tracking import (
     KIND,
     KIND_TAG,
     Tracker,
-    check_reachable,
     git_commit,
     process_tracking_uri,
     source_tags,
     tracking_uri,
 )
+from tdcr_mdn.tracking_check import check_reachable
 
 CHILD = """
 import sys

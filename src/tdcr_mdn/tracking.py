@@ -20,7 +20,7 @@ its runs), every trained model is logged as an MLflow ``pyfunc`` model (:meth:`T
 :mod:`tdcr_mdn.mdn.pyfunc`), the chosen one is registered under an alias
 (:meth:`Tracker.register`), and runs carry the git commit they ran (:func:`source_tags`). A
 tracking server or a model registry that cannot be reached is said in one line before any job
-starts (:func:`check_reachable`).
+starts (:func:`tdcr_mdn.tracking_check.check_reachable`).
 """
 
 from __future__ import annotations
@@ -36,7 +36,6 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TypeVar
 
-from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.workflow.processes import process_start
 
 T = TypeVar("T")
@@ -50,7 +49,6 @@ KIND_TAG, KIND = "mlflow.experimentKind", "custom_model_development"
 COMMIT_TAG = "mlflow.source.git.commit"
 MODEL_NAME = "mdn"  # each run's logged MLflow model (not "model": the plain files' folder)
 CHOSEN_ALIAS = "chosen"
-CHECK_SECONDS = 10.0  # how long a tracking server or registry may take to answer at start-up
 
 
 def job_identity(pid: int | None = None) -> dict[str, str]:
@@ -126,65 +124,6 @@ def source_tags(commit: str | None, source: str = "Snakefile") -> dict[str, str]
 def registry_uri(tracking: str) -> str:
     """The model registry's URI: MLFLOW_REGISTRY_URI if set, else the tracking store's."""
     return os.environ.get("MLFLOW_REGISTRY_URI") or tracking
-
-
-def _why(error: BaseException) -> str:
-    """A connection error's reason in a few words ("Connection refused"), else its first line."""
-    text = str(error)
-    found = re.search(r"\[Errno -?\d+\] ([^'\")\]]+)", text) or re.search(
-        r"(Read timed out|timed out|Name or service not known|Connection refused)", text
-    )
-    if found:
-        return found.group(1).strip()
-    line = " ".join(text.split()) or type(error).__name__
-    return line if len(line) <= 160 else line[:157] + "..."
-
-
-@contextlib.contextmanager
-def _no_http_retries(timeout_s: float) -> Iterator[None]:
-    """MLflow's HTTP client without its retries (minutes of backoff against a closed port)."""
-    names = {
-        "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "0",
-        "MLFLOW_HTTP_REQUEST_TIMEOUT": str(max(1, round(timeout_s))),
-    }
-    before = {name: os.environ.get(name) for name in names}
-    os.environ.update(names)
-    try:
-        yield
-    finally:
-        for name, value in before.items():
-            if value is None:
-                os.environ.pop(name, None)
-            else:
-                os.environ[name] = value
-
-
-def check_reachable(uri: str, timeout_s: float = CHECK_SECONDS) -> None:
-    """TdcrError in one line unless the tracking store ``uri`` and the model registry
-    (:func:`registry_uri`) answer, each within about ``timeout_s``. A local SQLite store is
-    made when first used and needs no check."""
-    registry = registry_uri(uri)
-    with _no_http_retries(timeout_s):
-        for what, where, call in (
-            ("tracking server", uri, lambda c: c.search_experiments(max_results=1)),
-            ("model registry", registry, lambda c: c.search_registered_models(max_results=1)),
-        ):
-            if where.startswith("sqlite:"):
-                continue
-            from mlflow.tracking import MlflowClient  # here: a local store needs no import
-
-            try:
-                call(MlflowClient(tracking_uri=uri, registry_uri=registry))
-            except Exception as error:
-                variable = (
-                    "MLFLOW_REGISTRY_URI"
-                    if what == "model registry"
-                    else ("MLFLOW_TRACKING_URI or mlflow.tracking_uri")
-                )
-                raise TdcrError(
-                    f"MLflow: the {what} at {where} cannot be reached ({_why(error)}); start "
-                    f"it, or point {variable} at one that runs"
-                ) from None
 
 
 def _transient(error: Exception) -> bool:

@@ -6,8 +6,9 @@
 - :mod:`~tdcr_mdn.ik.mixture`: the mixture's density and its gradient, compiled;
 - :mod:`~tdcr_mdn.ik.baselines`: the nearest training configuration, the simulated robot and
   its tip-only IK, Chamfer and geometric errors;
-- :mod:`~tdcr_mdn.ik.stage`: the evaluation over a split, its summaries, the timing of the
-  compiled path beside the reference, and the stage (:class:`IKStageSettings`, :func:`run_ik`).
+- :mod:`~tdcr_mdn.ik.evaluation`: the evaluation over a split, its summaries, the timing of
+  the compiled path beside the reference;
+- :mod:`~tdcr_mdn.ik.stage`: the stage (:class:`IKStageSettings`, :func:`run_ik`).
 
 The public names are re-exported here: ``from tdcr_mdn.ik import LikelihoodIK``.
 """
@@ -19,17 +20,14 @@ from tdcr_mdn.ik.baselines import (
     chamfer_distance,
     geometric_errors,
 )
-from tdcr_mdn.ik.solver import IKSettings, IKSolution, LikelihoodIK
-from tdcr_mdn.ik.stage import (
-    IKOutputs,
-    IKStageSettings,
+from tdcr_mdn.ik.evaluation import (
     compare_solve_times,
     evaluate_ik,
-    ik_metrics,
-    run_ik,
     summarise_ik,
     summarise_splits,
 )
+from tdcr_mdn.ik.solver import IKSettings, IKSolution, LikelihoodIK
+from tdcr_mdn.ik.stage import IKOutputs, IKStageSettings, ik_metrics, run_ik
 from tdcr_mdn.ik.support import (
     BOUNDARY_TOLERANCE,
     MAX_SUPPORT_BATCHES,

@@ -16,7 +16,7 @@ checked against (and the only one for a network that is not a MixtureDensityNetw
 starts keep a local minimum from deciding the answer: the best configurations of a coarse
 batched sweep over the support, any guesses the caller has (e.g. the nearest training
 configuration), and random ones. This module owns the settings, the answer, the objective
-and the solve; :mod:`tdcr_mdn.ik.stage` evaluates it against the baselines.
+and the solve; :mod:`tdcr_mdn.ik.evaluation` evaluates it against the baselines.
 """
 
 from __future__ import annotations

@@ -65,7 +65,8 @@ def check_tracking(parent_file: Path = PARENT_RUN_FILE, mlflow: dict | None = No
     configured one, ``mlflow`` the config's section), or the invocation ends in one line."""
     import json
 
-    from tdcr_mdn.tracking import check_reachable, tracking_uri
+    from tdcr_mdn.tracking import tracking_uri
+    from tdcr_mdn.tracking_check import check_reachable
 
     try:
         uri = json.loads(parent_file.read_text())["tracking_uri"] if parent_file.is_file() else None
