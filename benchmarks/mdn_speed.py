@@ -3,8 +3,9 @@
     python benchmarks/mdn_speed.py [--model results/models/chosen] [--samples 10000]
 
 Times, on one pinned core over --samples random configurations after warm-up: the compiled
-forward pass (tdcr_mdn.mdn.fast.FastGMM, what planning and IK call), torch's forward pass for
-one configuration, and torch batched over all of them. Without --model it times an untrained
+forward pass (calling tdcr_mdn.mdn.fast.FastGMM: the pass under the mixture that planning
+takes, FastGMM.mixture), torch's forward pass for one configuration, and torch batched over
+all of them. Without --model it times an untrained
 network of the paper-scale architecture (the cost does not depend on the weights). The paper
 reports 0.33 ms per configuration; the target here is <= 0.02 ms.
 
