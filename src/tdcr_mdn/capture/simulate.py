@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -31,6 +32,7 @@ from tdcr_mdn.capture.camera import (
     perturbed_pose,
 )
 from tdcr_mdn.capture.protocol import displacement_columns
+from tdcr_mdn.capture.raw import CameraRecord
 from tdcr_mdn.capture.scene import robot_mesh, surroundings
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.robot import CosseratRod
@@ -221,6 +223,10 @@ class SimulationSettings:
     shards: int
     frames_per_capture: int
     capture_period: float
+    grid_levels: int | list[int]
+    max_total_pull: float | None  # m; the grid's and the off-grid set's support
+    offgrid_count: int
+    offgrid_min_grid_distance: float  # grid steps
     calibration_error: CalibrationError = CalibrationError(0.0, 0.0)
 
     @classmethod
@@ -267,5 +273,99 @@ class SimulationSettings:
             shards=section["shards"],
             frames_per_capture=section["frames_per_capture"],
             capture_period=section["capture_period"],
+            grid_levels=levels,
+            max_total_pull=section["grid"]["max_total_pull"],
+            offgrid_count=section["offgrid"]["configurations"],
+            offgrid_min_grid_distance=section["offgrid"]["min_grid_distance"],
             calibration_error=CalibrationError(**section["camera_calibration_error"]),
         )
+
+
+def run_collection_plan(
+    settings: SimulationSettings, rod: CosseratRod, seed: int, log: logging.Logger | None = None
+) -> pd.DataFrame:
+    """Rule collection_plan: the paper's protocol as a table, one row per capture (the grid's
+    targets, then the off-grid set's, drawn here;
+    :func:`~tdcr_mdn.capture.protocol.plan_captures`)."""
+    from tdcr_mdn.capture.protocol import offgrid_configurations, plan_captures
+
+    log = log or logging.getLogger(__name__)
+    offgrid = offgrid_configurations(
+        rod.spec,
+        settings.grid,
+        settings.grid_levels,
+        settings.max_total_pull,
+        settings.offgrid_count,
+        settings.offgrid_min_grid_distance,
+        seed,
+    )
+    plan = plan_captures(
+        rod.spec,
+        settings.grid,
+        settings.starts_per_configuration,
+        settings.shards,
+        seed,
+        offgrid=offgrid,
+    )
+    log.info(
+        "%d grid + %d off-grid configurations x %d starts = %d captures in %d shards",
+        len(settings.grid),
+        len(offgrid),
+        settings.starts_per_configuration,
+        len(plan),
+        settings.shards,
+    )
+    return plan
+
+
+@dataclass
+class RawIndex:
+    """What rule raw_index writes: captures.csv (every shard's captures, by capture_id),
+    cameras.yaml (the calibrated poses) and the cameras' truth (true and written poses, the
+    calibration error drawn)."""
+
+    captures: pd.DataFrame
+    cameras: list[CameraRecord]
+    true_poses: dict[str, np.ndarray]
+    written_poses: dict[str, np.ndarray]
+    calibration_error: dict[str, float]
+
+
+def run_raw_index(
+    settings: SimulationSettings,
+    shard_captures: list[str | Path],
+    shards: list[int],
+    bag_folder: str | Path,
+    raw_dir: str | Path,
+    seed: int,
+) -> RawIndex:
+    """Rule raw_index: the simulated raw directory's index, its bags named
+    ``<camera>_shard<N>.bag`` in ``bag_folder`` (relative to ``raw_dir`` in cameras.yaml),
+    each camera at the pose a calibration with ``settings.calibration_error`` gives."""
+    captures = pd.concat([pd.read_csv(path) for path in shard_captures])
+    captures = captures.sort_values("capture_id").reset_index(drop=True)
+    if "set" not in captures.columns:
+        raise TdcrError(f"{shard_captures[0]}: no column set (a plan without it)")
+    error = settings.calibration_error
+    calibrated = calibrated_placements(settings.placements, error, seed)
+    records = [
+        CameraRecord(
+            name=placement.name,
+            serial=placement.serial,
+            bags={
+                shard: os.path.relpath(
+                    os.path.join(bag_folder, f"{placement.name}_shard{shard}.bag"), raw_dir
+                )
+                for shard in shards
+            },
+            camera_to_robot=placement.camera_to_robot,
+        )
+        for placement in calibrated
+    ]
+    return RawIndex(
+        captures,
+        records,
+        {p.name: p.camera_to_robot for p in settings.placements},
+        {p.name: p.camera_to_robot for p in calibrated},
+        {"translation": error.translation, "rotation_deg": error.rotation_deg},
+    )
