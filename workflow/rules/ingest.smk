@@ -4,10 +4,12 @@
 
 
 rule register_cameras:
-    """Every camera's pose refined relative to the first one's (ICP on a few captures), once
-    per dataset; scored against the true poses when simulated."""
+    """Every camera's pose refined relative to the first one's (the robot's tube, of the spec's
+    radius, fitted by each camera and matched between them on a few captures), once per
+    dataset; scored against the true poses when simulated."""
     input:
         **({"camera_truth": "results/sim/truth/cameras.json"} if SIMULATE else {}),
+        robot=ROBOT_SPEC,
         captures=f"{RAW_DIR}/captures.csv",
         cameras=f"{RAW_DIR}/cameras.yaml",
         checked="results/raw_summary.json",

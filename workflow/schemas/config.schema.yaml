@@ -251,13 +251,15 @@ properties:
         default: {}
         description: >
           refine every camera's pose relative to the first one's (which defines the robot base
-          frame) by point-to-plane ICP on the surfaces both see, over some captures, once per
-          dataset (src/tdcr_mdn/ingest/register.py; results/ingest/registration.json)
+          frame) on the robot's tube, whose outer radius the robot spec gives: each camera's
+          tube fitted on its own, each camera's points matched to the other's, point to
+          cylinder, over some captures, once per dataset (src/tdcr_mdn/ingest/register.py and
+          tube_model.py; results/ingest/registration.json)
         properties:
-          enabled: {type: boolean, default: false, description: "true refines the poses; false (default: on the simulated rig, whose cameras face each other, the ICP corrects the rotation but not the translation along their common axis, docs/design.md) uses cameras.yaml as it is"}
-          captures: {type: integer, minimum: 1, maximum: 10000, default: 48, description: "captures whose clouds are registered, the first ones of each shard in time (each read from both cameras' recordings)"}
-          voxel_size: {type: number, exclusiveMinimum: 0, default: 0.001, description: "m, each camera's cloud downsampled before the ICP"}
-          max_correspondence_distance: {type: number, exclusiveMinimum: 0, default: 0.002, description: "m, the last of the ICP's three gates (4, 2 and 1 times it)"}
+          enabled: {type: boolean, default: false, description: "true refines the poses (on the simulated rig, 2 mm and 0.2 deg of calibration error to about 0.15 mm and 0.02 deg, docs/design.md); false uses cameras.yaml as it is"}
+          captures: {type: integer, minimum: 1, maximum: 10000, default: 96, description: "captures whose clouds are registered, the first ones of each shard in time (each read from both cameras' recordings; at paper scale 48 leave about 0.2 mm and 0.03 deg, 96 about 0.05 mm and 0.02 deg)"}
+          voxel_size: {type: number, exclusiveMinimum: 0, default: 0.001, description: "m, each camera's cloud of the robot downsampled before the fit"}
+          max_correspondence_distance: {type: number, exclusiveMinimum: 0, default: 0.001, description: "m, the last of the fit's three gates on a point's distance to the other camera's tube (2, 1.5 and 1 times it): cameras.yaml must be within about 5 mm and 0.5 deg"}
       test_fraction:
         type: number
         exclusiveMinimum: 0

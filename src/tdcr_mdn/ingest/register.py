@@ -7,21 +7,17 @@ robot's base (its mount) in that camera, so its pose is kept as it is, and every
 is refined to agree with it, once per dataset, on a few captures' clouds:
 
 * the clouds: each camera's frames of ``captures`` captures (the first ones of each shard in
-  time), deprojected and moved to the robot frame by the pose of cameras.yaml; the points
-  outside the ingestion's crop box (table, mount: they never move) pooled over the captures,
-  those inside (the robot) kept per capture, so that a correspondence always pairs the same
-  capture's points; each downsampled to ``voxel_size``, normals by open3d (oriented to the
-  camera);
-* the overlap: the cameras look at the robot from opposite sides, so most of what one sees the
-  other does not (the far side of the tube, of the mount, of the disks' rims). A point is kept
-  only where its surface faces the other camera too (within the cameras' grazing limit), and a
-  correspondence only where the two normals agree, so that the far side's points never pull
-  the near side's (they would bias the fit by the tube's diameter);
-* the fit: point-to-plane ICP (open3d's estimation, a Tukey robust kernel) with nearest
-  neighbours within a gate of 4, 2 and then 1 times ``max_correspondence_distance``.
+  time), deprojected, moved to the robot frame by the pose of cameras.yaml, cropped to the
+  ingestion's box (the robot) and downsampled to ``voxel_size``, kept per capture so that a
+  correspondence always pairs the same capture's points;
+* the fit: on the robot's tube, whose outer radius the robot spec gives: each camera's tube
+  fitted on its own from known-radius patches, and each camera's points matched to the other's
+  tube, point to cylinder, both ways at once (:mod:`tdcr_mdn.ingest.tube_model`, which says
+  why this is unbiased for cameras that face each other, where a surface-to-surface ICP is
+  not).
 
-Bad input (too few points both cameras see, an ICP that does not converge) is one line naming
-the cameras and the captures.
+Bad input (a tube that neither camera's points show, a fit that does not converge) is one line
+naming the cameras and the captures.
 """
 
 from __future__ import annotations
@@ -41,19 +37,13 @@ import pandas as pd
 from tdcr_mdn.capture.camera import check_rigid, pose_error
 from tdcr_mdn.capture.raw import CameraRecord
 from tdcr_mdn.errors import TdcrError
-from tdcr_mdn.ingest.pointcloud import BoundingBox, deproject, transform_points
-from tdcr_mdn.native import import_open3d
+from tdcr_mdn.ingest.pointcloud import BoundingBox, deproject, transform_points, voxel_downsample
+from tdcr_mdn.ingest.tube_model import TubeAxis, register_on_tubes, tube_axis
+from tdcr_mdn.robot import RobotSpec
 
-GATES = (4.0, 2.0, 1.0)  # the ICP's correspondence gates, times max_correspondence_distance
-MAX_ITERATIONS = 60  # per gate
-CONVERGED_M = 1e-6  # an ICP step below 1 um and ...
-CONVERGED_RAD = 1e-5  # ... 0.0006 deg ends a gate
-COVISIBLE_COS = math.cos(math.radians(80.0))  # a surface the other camera sees within 80 deg
-NORMALS_AGREE_COS = math.cos(math.radians(45.0))
-MIN_POINTS = 500  # per camera, of the surfaces both cameras see
-MIN_CORRESPONDENCES = 300
 TIME_TOLERANCE_S = 1e-6
 FRAME = "robot base, as the first camera's pose in cameras.yaml places it"
+CHAIN_LENGTH_FACTOR = 1.25  # a tube's chain is followed up to 1.25 backbone lengths
 
 
 @dataclass(frozen=True)
@@ -61,23 +51,43 @@ class RegistrationOptions:
     """``ingest.register`` of the config (see the schema)."""
 
     enabled: bool = False
-    captures: int = 48
+    captures: int = 96
     voxel_size: float = 0.001
-    max_correspondence_distance: float = 0.002
+    max_correspondence_distance: float = 0.001
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any]) -> RegistrationOptions:
         return cls(**section)
 
 
+@dataclass(frozen=True)
+class RobotTube:
+    """What the registration needs of the robot spec: the backbone's outer radius and length,
+    m (the robot's base at the origin of the robot frame, pointing up its z axis)."""
+
+    outer_radius: float
+    length: float
+
+    @classmethod
+    def from_spec(cls, spec: RobotSpec) -> RobotTube:
+        return cls(spec.backbone.outer_radius, spec.backbone.length)
+
+
 @dataclass
 class CameraClouds:
-    """One camera's clouds (robot frame by its cameras.yaml pose, m): ``groups[0]`` the static
-    scene pooled over the captures, ``groups[k]`` the robot in the k-th capture; ``centre`` the
-    camera's position."""
+    """One camera's robot points of each capture (robot frame by its cameras.yaml pose, m)
+    and the camera's position."""
 
     centre: np.ndarray
-    groups: list[np.ndarray]
+    captures: list[np.ndarray]
+
+    def tubes(self, robot: RobotTube) -> list[tuple[np.ndarray, TubeAxis]]:
+        """Per capture the points and the camera's own fit of the tube's axis."""
+        length = CHAIN_LENGTH_FACTOR * robot.length
+        return [
+            (points, tube_axis(points, self.centre, robot.outer_radius, length))
+            for points in self.captures
+        ]
 
 
 def select_captures(captures: pd.DataFrame, count: int) -> pd.DataFrame:
@@ -104,15 +114,10 @@ def camera_clouds(
     centre: np.ndarray, captures: list[np.ndarray], crop: BoundingBox, voxel_size: float
 ) -> CameraClouds:
     """One camera's :class:`CameraClouds` from its points of each capture (robot frame, m):
-    those outside the crop box pooled, those inside kept per capture, all downsampled."""
-    from tdcr_mdn.ingest.pointcloud import voxel_downsample
-
-    inside = [crop.contains(points) for points in captures]
-    static = [points[~keep] for points, keep in zip(captures, inside, strict=True)]
-    robot = [points[keep] for points, keep in zip(captures, inside, strict=True)]
-    groups = [np.concatenate(static) if static else np.zeros((0, 3)), *robot]
+    those inside the crop box, downsampled."""
     return CameraClouds(
-        np.asarray(centre, dtype=float), [voxel_downsample(g, voxel_size) for g in groups]
+        np.asarray(centre, dtype=float),
+        [voxel_downsample(points[crop.contains(points)], voxel_size) for points in captures],
     )
 
 
@@ -153,139 +158,6 @@ def read_registration_clouds(
     return out
 
 
-def _normals(points: np.ndarray, centre: np.ndarray, voxel_size: float) -> np.ndarray:
-    """Unit normals (open3d, from the neighbours within 3 voxels), turned towards the camera."""
-    if len(points) < 3:
-        return np.zeros_like(points)
-    o3d = import_open3d()
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel_size, max_nn=20))
-    cloud.orient_normals_towards_camera_location(centre)
-    return np.asarray(cloud.normals)
-
-
-def _covisible(points: np.ndarray, normals: np.ndarray, other_centre: np.ndarray) -> np.ndarray:
-    """Which points lie on a surface that faces the other camera too."""
-    towards = other_centre - points
-    towards /= np.linalg.norm(towards, axis=1, keepdims=True)
-    return (normals * towards).sum(axis=1) > COVISIBLE_COS
-
-
-@dataclass
-class IcpResult:
-    """The correction (4x4, robot frame: refined pose = correction @ cameras.yaml's pose) and
-    its residual at the last gate."""
-
-    correction: np.ndarray
-    fitness: float  # share of the source camera's kept points with a correspondence
-    inlier_rmse_mm: float  # point-to-plane residual of the correspondences
-    correspondences: int
-    iterations: int
-    source_points: int
-    target_points: int
-
-
-def icp(
-    target: CameraClouds,
-    source: CameraClouds,
-    options: RegistrationOptions,
-    where: str,
-) -> IcpResult:
-    """Point-to-plane ICP of the source camera's clouds onto the target camera's, group by
-    group (module docstring); TdcrError starting with ``where`` when it cannot be done."""
-    from scipy.spatial import cKDTree
-
-    o3d = import_open3d()
-    voxel = options.voxel_size
-    tgt, tgt_n, src, src_n, trees = [], [], [], [], []
-    for t_points, s_points in zip(target.groups, source.groups, strict=True):
-        tn = _normals(t_points, target.centre, voxel)
-        sn = _normals(s_points, source.centre, voxel)
-        keep_t = _covisible(t_points, tn, source.centre) if len(t_points) else []
-        keep_s = _covisible(s_points, sn, target.centre) if len(s_points) else []
-        if len(t_points) < 3 or len(s_points) < 3 or not np.any(keep_t) or not np.any(keep_s):
-            continue
-        tgt.append(t_points[keep_t])
-        tgt_n.append(tn[keep_t])
-        src.append(s_points[keep_s])
-        src_n.append(sn[keep_s])
-        trees.append(cKDTree(tgt[-1]))
-    n_src, n_tgt = sum(len(p) for p in src), sum(len(p) for p in tgt)
-    if min(n_src, n_tgt) < MIN_POINTS:
-        raise TdcrError(
-            f"{where}: only {min(n_src, n_tgt)} points lie on surfaces both cameras see "
-            f"(needs {MIN_POINTS}): do their views overlap? (or set ingest.register.enabled: "
-            "false)"
-        )
-    tgt_offsets = np.cumsum([0] + [len(p) for p in tgt[:-1]])
-    target_cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.concatenate(tgt)))
-    target_cloud.normals = o3d.utility.Vector3dVector(np.concatenate(tgt_n))
-    src_all, src_n_all = np.concatenate(src), np.concatenate(src_n)
-    src_offsets = np.cumsum([0] + [len(p) for p in src[:-1]])
-    correction = np.eye(4)
-    iterations = 0
-
-    def correspondences(gate: float) -> tuple[np.ndarray, np.ndarray]:
-        """(source index, target index) pairs within the gate whose normals agree, and the
-        moved source points."""
-        rotation, shift = correction[:3, :3], correction[:3, 3]
-        moved = src_all @ rotation.T + shift
-        turned = src_n_all @ rotation.T
-        pairs = []
-        for g, tree in enumerate(trees):
-            rows = slice(src_offsets[g], src_offsets[g] + len(src[g]))
-            distance, index = tree.query(moved[rows], distance_upper_bound=gate)
-            found = np.isfinite(distance)
-            i = np.nonzero(found)[0]
-            j = index[found]
-            agree = (turned[rows][i] * tgt_n[g][j]).sum(axis=1) > NORMALS_AGREE_COS
-            pairs.append(np.column_stack([i[agree] + src_offsets[g], j[agree] + tgt_offsets[g]]))
-        return np.concatenate(pairs), moved
-
-    for step_number, factor in enumerate(GATES):
-        gate = factor * options.max_correspondence_distance
-        estimation = o3d.pipelines.registration.TransformationEstimationPointToPlane(
-            o3d.pipelines.registration.TukeyLoss(k=gate)
-        )
-        for _ in range(MAX_ITERATIONS):
-            pairs, moved = correspondences(gate)
-            if len(pairs) < MIN_CORRESPONDENCES:
-                raise TdcrError(
-                    f"{where}: only {len(pairs)} correspondences within {1e3 * gate:g} mm "
-                    f"(needs {MIN_CORRESPONDENCES}): the cameras' clouds do not overlap there, "
-                    "or cameras.yaml is further off than the gates reach"
-                )
-            moved_cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(moved))
-            step = estimation.compute_transformation(
-                moved_cloud, target_cloud, o3d.utility.Vector2iVector(pairs.astype(np.int32))
-            )
-            correction = step @ correction
-            iterations += 1
-            moved_m, turned_deg = pose_error(step, np.eye(4))
-            if moved_m < CONVERGED_M and math.radians(turned_deg) < CONVERGED_RAD:
-                break
-        else:
-            if step_number == len(GATES) - 1:
-                raise TdcrError(
-                    f"{where}: the ICP did not converge in {MAX_ITERATIONS} iterations at the "
-                    f"{1e3 * gate:g} mm gate (its last step {1e3 * moved_m:.3g} mm, "
-                    f"{turned_deg:.3g} deg)"
-                )
-    pairs, moved = correspondences(options.max_correspondence_distance)
-    target_points = np.asarray(target_cloud.points)[pairs[:, 1]]
-    target_normals = np.asarray(target_cloud.normals)[pairs[:, 1]]
-    residual = ((moved[pairs[:, 0]] - target_points) * target_normals).sum(axis=1)
-    return IcpResult(
-        correction=correction,
-        fitness=len(pairs) / len(src_all),
-        inlier_rmse_mm=float(1e3 * np.sqrt(np.mean(residual**2))),
-        correspondences=len(pairs),
-        iterations=iterations,
-        source_points=len(src_all),
-        target_points=len(target_cloud.points),
-    )
-
-
 def _error_json(estimate: np.ndarray, truth: np.ndarray) -> dict[str, float]:
     translation, rotation = pose_error(estimate, truth)
     return {"translation_mm": 1e3 * translation, "rotation_deg": rotation}
@@ -297,14 +169,16 @@ def register_cameras(
     cameras: list[CameraRecord],
     options: RegistrationOptions,
     crop: BoundingBox,
+    robot: RobotTube,
     truth: Mapping[str, np.ndarray] | None = None,
     log: logging.Logger | None = None,
 ) -> dict[str, Any]:
     """registration.json: per camera the pose of cameras.yaml (``nominal_camera_to_robot``),
     the one ingestion uses (``camera_to_robot``: refined, or the nominal one exactly when
-    registration is off and for the first camera), the correction between them, the ICP's
-    residual, and, given the true poses (a simulation's), the misregistration before and
-    after (translation mm: between the camera centres; rotation deg)."""
+    registration is off and for the first camera), the correction between them, the fit's
+    residual and the tube patches it used, and, given the true poses (a simulation's), the
+    misregistration before and after (translation mm: between the camera centres; rotation
+    deg)."""
     log = log or logging.getLogger(__name__)
     began = time.perf_counter()
     reference = cameras[0]
@@ -324,6 +198,7 @@ def register_cameras(
         if run
         else {}
     )
+    tubes = {name: cloud.tubes(robot) for name, cloud in clouds.items()}
     for camera in cameras:
         nominal = camera.camera_to_robot
         entry: dict[str, Any] = {"nominal_camera_to_robot": nominal.tolist()}
@@ -333,7 +208,13 @@ def register_cameras(
                 f"registering camera {camera.name} to camera {reference.name} on captures "
                 f"{_ids_text(ids)}"
             )
-            fit = icp(clouds[reference.name], clouds[camera.name], options, where)
+            fit = register_on_tubes(
+                tubes[reference.name],
+                tubes[camera.name],
+                robot.outer_radius,
+                options.max_correspondence_distance,
+                where,
+            )
             refined = fit.correction @ nominal
             entry.update(
                 fitness=fit.fitness,
@@ -341,23 +222,33 @@ def register_cameras(
                 correspondences=fit.correspondences,
                 iterations=fit.iterations,
                 points={"source": fit.source_points, "target": fit.target_points},
+                tube_patches={
+                    "source": sum(len(axis) for _, axis in tubes[camera.name]),
+                    "target": sum(len(axis) for _, axis in tubes[reference.name]),
+                },
             )
             log.info(
                 "camera %s: corrected by %.3f mm, %.4f deg; fitness %.3f, inlier RMSE %.3f mm, "
-                "%d iterations",
+                "%d iterations, tube patches %d (source) and %d (target)",
                 camera.name,
                 *_error_json(refined, nominal).values(),
                 fit.fitness,
                 fit.inlier_rmse_mm,
                 fit.iterations,
+                *entry["tube_patches"].values(),
             )
         entry["camera_to_robot"] = refined.tolist()
         entry["correction"] = _error_json(refined, nominal)
         if truth is not None and camera.name in truth:
-            entry["misregistration"] = {
-                "before": _error_json(nominal, truth[camera.name]),
-                "after": _error_json(refined, truth[camera.name]),
-            }
+            before, after = (_error_json(p, truth[camera.name]) for p in (nominal, refined))
+            entry["misregistration"] = {"before": before, "after": after}
+            log.info(
+                "camera %s against its true pose: %.3f mm, %.4f deg before; %.3f mm, %.4f deg "
+                "after",
+                camera.name,
+                *before.values(),
+                *after.values(),
+            )
         result["cameras"][camera.name] = entry
     result["seconds"] = time.perf_counter() - began
     return result
