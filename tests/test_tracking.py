@@ -193,3 +193,51 @@ def test_a_tracking_server_or_registry_that_is_down_is_one_line_fast(tmp_path, m
     assert time.monotonic() - started < 30  # no retries with backoff
     monkeypatch.delenv("MLFLOW_REGISTRY_URI")
     check_reachable(f"sqlite:///{tmp_path / 'mlflow.db'}")  # a local store: nothing to reach
+
+
+def test_a_stage_job_reads_writes_and_tracks_to_the_parent_run(tmp_path, monkeypatch):
+    """StageJob, what every script runs in: JSON in and out (atomic), metrics at a step, tags
+    and artifacts by folder on the parent run that input.parent names."""
+    from types import SimpleNamespace
+
+    from tdcr_mdn.workflow import StageJob
+
+    class Named(list):  # a Snakemake Namedlist: the files in order, each by its name
+        def __init__(self, **files):
+            super().__init__(files.values())
+            self.__dict__.update(files)
+
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    tracker = Tracker(uri, "stage-job", artifact_root=tmp_path / "artifacts")
+    run_id = tracker.start_run("reproduction")
+    parent = tmp_path / "parent_run.json"
+    parent.write_text(
+        json.dumps({"tracking_uri": uri, "experiment": "stage-job", "parent_run_id": run_id})
+    )
+    summary = tmp_path / "out" / "summary.json"
+    snakemake = SimpleNamespace(
+        rule="stage",
+        input=Named(parent=str(parent)),
+        output=Named(summary=str(summary)),
+        params=SimpleNamespace(),
+        wildcards=SimpleNamespace(),
+        threads=1,
+        log=[str(tmp_path / "stage.log")],
+    )
+    with StageJob(snakemake) as job:
+        assert job.read_json(job.input.parent)["parent_run_id"] == job.run_id == run_id
+        job.write_json(job.output.summary, {"value": 1.5})
+        job.track(metrics={"stage.value": 1.5}, tags={"stage": "done"})
+        job.track(metrics={"stage.step": 2.0}, step=3, artifacts={"stage": [job.output.summary]})
+        job.log.info("tracked")
+    assert json.loads(summary.read_text()) == {"value": 1.5}
+    run = MlflowClient(tracking_uri=uri).get_run(run_id)
+    assert run.data.metrics == {"stage.value": 1.5, "stage.step": 2.0}
+    assert run.data.tags["stage"] == "done"
+    history = MlflowClient(tracking_uri=uri).get_metric_history(run_id, "stage.step")
+    assert [m.step for m in history] == [3]
+    assert [a.path for a in MlflowClient(tracking_uri=uri).list_artifacts(run_id, "stage")] == [
+        "stage/summary.json"
+    ]
+    assert "tracked" in (tmp_path / "stage.log").read_text()
