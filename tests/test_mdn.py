@@ -148,6 +148,10 @@ def test_the_gmm_command_prints_the_networks_mixture_in_metres(tmp_path, capsys)
     assert capsys.readouterr().out == json.dumps(expected, indent=1) + "\n"
     g = model.gmm(d)
     assert g.to_json() == expected
+    # the same density as the model's own (float32 torch) pass
+    points = g.means[0] + np.random.default_rng(0).normal(0.0, 0.01, (50, 3))
+    reference = model.log_density(d[None], points[None])[0]
+    np.testing.assert_allclose(g.log_density(points), reference, rtol=1e-5, atol=1e-3)
     u_m = g.precision_factors
     np.testing.assert_allclose(
         np.linalg.inv(u_m.transpose(0, 2, 1) @ u_m), g.covariances(), rtol=1e-9
