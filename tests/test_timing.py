@@ -69,16 +69,8 @@ def small_model(folder, components, n_tendons=4, seed=0):
 
 def test_the_stage_report_covers_every_model_and_the_cosserat_solves(tmp_path):
     models = {f"default/K{k}": small_model(tmp_path / f"K{k}", k) for k in (1, 3)}
-    settings = TimingSettings(
-        configurations=40,
-        warmup=5,
-        block=10,
-        batch=8,
-        batched_repeats=2,
-        path_step=0.0005,
-        threads=1,
-        seed=0,
-    )
+    section = {"configurations": 40, "warmup": 5, "block": 10, "batch": 8, "batched_repeats": 2}
+    settings = TimingSettings.from_config(section | {"path_step": 0.0005, "threads": None}, 0, 1)
     messages = []
     report = time_kinematics(PAPER_ROBOT, models, "default/K3", settings, messages.append)
     assert report["chosen"] == "default/K3" and report["mdn"]["components"] == 3

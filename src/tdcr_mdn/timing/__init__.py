@@ -24,11 +24,10 @@ from tdcr_mdn.timing.stage import (
     timing_metrics,
     timing_table,
 )
+
+# the tools that the benchmarks and the tests use (the rest: tdcr_mdn.timing.tools)
 from tdcr_mdn.timing.tools import (
-    ALLOWED_CPUS,
     CallTimes,
-    batched_seconds,
-    configuration_path,
     interleaved_call_times,
     machine_info,
     pin_cpus,
@@ -38,7 +37,6 @@ from tdcr_mdn.timing.tools import (
 )
 
 __all__ = [
-    "ALLOWED_CPUS",
     "COSSERAT_TARGETS_MS",
     "CPP_BASELINE_TENSION_MEDIAN_MS",
     "PAPER_TIMING_MS",
@@ -46,9 +44,7 @@ __all__ = [
     "CallTimes",
     "TimingOutputs",
     "TimingSettings",
-    "batched_seconds",
     "benchmark_cosserat",
-    "configuration_path",
     "format_cosserat_benchmark",
     "format_timing",
     "interleaved_call_times",
