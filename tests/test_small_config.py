@@ -1,6 +1,5 @@
-"""The small config end to end: Snakemake runs it once, in a scratch working directory (the
-module's fixture), and each test reads one stage's outputs; the last ones ask Snakemake what a
-second run, a lost output and a recorded raw directory would do."""
+"""The small config end to end: Snakemake runs it once in a scratch folder (the module's fixture),
+each test reads one stage's outputs; the last ask what a rerun, a lost output, recorded data do."""
 
 from __future__ import annotations
 
@@ -25,9 +24,9 @@ from tdcr_mdn.capture.playback import read_depth_frames
 from tdcr_mdn.mdn.trained import load_model
 
 pytestmark = pytest.mark.slow
+RUN = ("all", "benchmarks", "--configfile", SMALL)  # every target and the benchmarks
 
-# what the report and Snakemake's report show (tests/test_report.py checks the page's layout)
-REPORTED = set(
+SNAKEMAKE_REPORT_SHOWS = set(
     "robot_model.png hysteresis.png offgrid_shapes.png fig3_point_clouds.png dataset_spread.png "
     "fig4_nll_vs_components.png sweep_test_nll.png fig5_gmm_samples.png timing.png "
     "fig6_environment.png fig7_collision_bound.png fig8_ik_nll.png fig9_ik_geometry.png "
@@ -37,9 +36,10 @@ REPORTED = set(
 
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory) -> Path:
-    """The working directory of one run of the small config: every target and the benchmarks."""
+    """The working directory of one run of the small config: every target and the benchmarks
+    (minutes; the timeout, for a hang only, leaves room for a machine shared with other work)."""
     path = tmp_path_factory.mktemp("small")
-    result = snakemake(path, "all", "benchmarks", "--cores", "2", "--configfile", SMALL)
+    result = snakemake(path, *RUN, "--cores", "2", timeout_s=3600)
     assert result.returncode == 0, result.stderr[-3000:]
     return path
 
@@ -362,11 +362,11 @@ def test_snakemakes_own_report_shows_every_flagged_figure_and_table(workdir, res
     assert built.returncode == 0, built.stderr[-3000:]
     with zipfile.ZipFile(results / "snakemake-report.zip") as archive:
         names = {Path(name).name for name in archive.namelist()}
-    assert REPORTED <= names, REPORTED - names
+    assert SNAKEMAKE_REPORT_SHOWS <= names, SNAKEMAKE_REPORT_SHOWS - names
 
 
 def test_a_second_run_has_nothing_to_do(workdir):
-    again = snakemake(workdir, "all", "benchmarks", "-n", "--configfile", SMALL)
+    again = snakemake(workdir, *RUN, "-n")
     assert "Nothing to be done" in again.stdout + again.stderr
 
 

@@ -17,9 +17,10 @@ SNAKEMAKE = [str(Path(sys.executable).with_name("snakemake")), "-s", str(REPO / 
 SMALL = str(REPO / "config" / "small.yaml")
 
 
-def snakemake(workdir: Path, *args: str) -> subprocess.CompletedProcess:
+def snakemake(workdir: Path, *args: str, timeout_s: float = 600) -> subprocess.CompletedProcess:
+    """Snakemake on the repository's workflow in ``workdir``; the timeout only stops a hang."""
     return subprocess.run(
-        [*SNAKEMAKE, "-d", str(workdir), *args], capture_output=True, text=True, timeout=600
+        [*SNAKEMAKE, "-d", str(workdir), *args], capture_output=True, text=True, timeout=timeout_s
     )
 
 
