@@ -45,7 +45,7 @@ import numpy as np
 from tdcr_mdn.capture.camera import rotation_about
 from tdcr_mdn.errors import TdcrError
 
-SEED_SPACING_M = 0.003  # one patch per 3 mm voxel of a camera's robot points
+SEED_SPACING_M = 0.002  # one patch per 2 mm voxel of a camera's robot points
 PATCH_REACH_M = 0.005  # a patch: the points within 5 mm of its seed
 PATCH_MIN_POINTS = 12
 PATCH_ITERATIONS = 10
