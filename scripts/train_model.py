@@ -10,7 +10,6 @@ from tdcr_mdn.mdn.data import load_split
 from tdcr_mdn.mdn.settings import TrainSettings
 from tdcr_mdn.mdn.stage import run_train
 from tdcr_mdn.mdn.trained import save_model
-from tdcr_mdn.tracking import source_tags
 from tdcr_mdn.workflow import StageJob
 
 with StageJob(snakemake) as job:
@@ -22,17 +21,8 @@ with StageJob(snakemake) as job:
     data, metadata = load_split(folder, "train")
     test, _ = load_split(folder, "test")
     name = f"K{k}-seed{seed}" if combo == "default" else f"{combo} K{k}-seed{seed}"
-    run_id = job.tracker.start_child(
-        name,
-        parent_run_id=job.run_id,
-        tags={
-            "tdcr_mdn.kind": "train",
-            "combination": combo,
-            "seed": str(seed),
-            **source_tags(job.parent.get("git_commit")),
-        },
-    )
-    with job.tracker.running(run_id):
+    tags = {"tdcr_mdn.kind": "train", "combination": combo, "seed": str(seed)}
+    with job.child_run(name, tags) as run_id:
         job.tracker.log_params(
             run_id, {**settings.__dict__, "combination": combo, "train_configurations": len(data)}
         )

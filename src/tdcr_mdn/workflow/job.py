@@ -204,6 +204,21 @@ class StageJob:
         """The reproduction's parent run."""
         return self.parent["parent_run_id"]
 
+    @contextlib.contextmanager
+    def child_run(self, name: str, tags: Mapping[str, str]) -> Iterator[str]:
+        """A child run of the parent run named ``name``, with ``tags`` and the git commit the
+        parent ran: RUNNING for the block, then FINISHED, FAILED or KILLED as the block ends
+        (:meth:`~tdcr_mdn.tracking.Tracker.running`). Yields its id."""
+        from tdcr_mdn.tracking import source_tags
+
+        run_id = self.tracker.start_child(
+            name,
+            parent_run_id=self.run_id,
+            tags={**tags, **source_tags(self.parent.get("git_commit"))},
+        )
+        with self.tracker.running(run_id):
+            yield run_id
+
     def track(
         self,
         metrics: Mapping[str, float] | None = None,
