@@ -52,14 +52,14 @@ def rule_text(name: str) -> str:
 
 def test_the_profile_sets_only_what_a_cluster_needs():
     """Resources live in the rules; the profile adds defaults for rules that name none, and
-    sizes (set-threads) only the jobs that take the whole machine (threads: workflow.cores),
+    sizes (set-threads) only the jobs that take the whole machine (threads: whole_machine),
     within its cores."""
     profile = yaml.safe_load(PROFILE.read_text())
     assert "set-resources" not in profile
     whole_machine = {
         name: threads
         for name, threads in profile["set-threads"].items()
-        if "threads: workflow.cores" in rule_text(name)
+        if "threads: whole_machine" in rule_text(name)
     }
     assert whole_machine == profile["set-threads"]
     assert max(whole_machine.values()) <= profile["cores"]

@@ -18,7 +18,7 @@ rule benchmark_cosserat:
     conda:
         ENV
     # the whole machine, so that no other job shares it while it measures
-    threads: workflow.cores
+    threads: whole_machine
     resources:
         mem_mb=1000,
         runtime=10,

@@ -4,6 +4,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from snakemake.exceptions import WorkflowError
 from snakemake.utils import min_version
 
 from tdcr_mdn.capture.protocol import offgrid_from_config
@@ -29,6 +30,15 @@ def stop(message):
     would add the Snakefile's stack under it)."""
     print(message, file=sys.stderr)
     raise SystemExit(1)
+
+
+def whole_machine(wildcards):
+    """The threads of a job that takes the whole machine: --cores (or the profile's cores).
+    Building a report runs no job and sets no cores: 1 there."""
+    try:
+        return workflow.cores
+    except WorkflowError:
+        return 1
 
 
 def repo_path(path):

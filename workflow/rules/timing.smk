@@ -42,7 +42,7 @@ rule timing:
     conda:
         ENV
     # the whole machine, so that no other job shares it while it measures
-    threads: workflow.cores
+    threads: whole_machine
     resources:
         mem_mb=3000,
         runtime=15,

@@ -10,7 +10,7 @@
 # (MB) and runtime (minutes) are in its rule file (workflow/rules/); this profile only sets what
 # a cluster needs besides: the resources of a rule that names none (default-resources; add your
 # site's partition and account there, or pass --slurm-no-account), and the threads of the two
-# jobs that take a whole machine (threads: workflow.cores in their rules), which here take a
+# jobs that take a whole machine (threads: whole_machine in their rules, workflow.cores), which here take a
 # whole (small) node. `cores` is the machine size those rules read and the most threads a job
 # may take (the cluster, not Snakemake, schedules the jobs). The plugin follows jobs with sacct; a cluster without
 # accounting can use --slurm-status-command squeue (with MinJobAge of a few minutes at least).
