@@ -13,6 +13,7 @@ from conftest import PAPER_ROBOT, untrained_model
 from tdcr_mdn.figures.timing import plot_timing
 from tdcr_mdn.mdn.trained import save_model
 from tdcr_mdn.robot import load_robot_spec
+from tdcr_mdn.schema import pipeline_config
 from tdcr_mdn.timing import (
     TimingSettings,
     format_timing,
@@ -70,7 +71,7 @@ def small_model(folder, components, n_tendons=4, seed=0):
 def test_the_stage_report_covers_every_model_and_the_cosserat_solves(tmp_path):
     models = {f"default/K{k}": small_model(tmp_path / f"K{k}", k) for k in (1, 3)}
     section = {"configurations": 40, "warmup": 5, "block": 10, "batch": 8, "batched_repeats": 2}
-    settings = TimingSettings.from_config(section | {"path_step": 0.0005, "threads": None}, 0, 1)
+    settings = TimingSettings.from_config(pipeline_config()["timing"] | section, 0, 1)
     messages = []
     report = time_kinematics(PAPER_ROBOT, models, "default/K3", settings, messages.append)
     assert report["chosen"] == "default/K3" and report["mdn"]["components"] == 3

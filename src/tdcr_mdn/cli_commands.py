@@ -87,20 +87,6 @@ def _check_model_out(out: str, dataset: str) -> None:
     check_writable(out)
 
 
-def _pipeline_config(path: str | None) -> dict:
-    """The pipeline config at ``path`` (None: an empty one), validated against the project's
-    schema, whose defaults fill every key left out: the one source of the CLI's defaults."""
-    from tdcr_mdn.schema import load_schema, load_yaml, validate
-
-    schema = os.path.normpath(
-        os.path.join(os.path.dirname(__file__), "../../workflow/schemas/config.schema.yaml")
-    )
-    if not os.path.isfile(schema):
-        raise TdcrError(f"{schema}: the config schema is missing (a checkout of the project)")
-    source = path or "the schema's defaults"
-    return validate(load_yaml(path) if path else {}, load_schema(schema), source)
-
-
 def train_command(args: argparse.Namespace) -> int:
     from dataclasses import fields
 
@@ -108,10 +94,11 @@ def train_command(args: argparse.Namespace) -> int:
     from tdcr_mdn.mdn.settings import TrainSettings
     from tdcr_mdn.mdn.train import train
     from tdcr_mdn.mdn.trained import save_model
+    from tdcr_mdn.schema import pipeline_config
 
     # the pipeline's defaults (the schema's train section), each flag given replacing its own
     names = {f.name for f in fields(TrainSettings)} - {"components", "seed", "validation_seed"}
-    defaults = {k: v for k, v in _pipeline_config(None)["train"].items() if k in names}
+    defaults = {k: v for k, v in pipeline_config(None)["train"].items() if k in names}
     overrides = {
         k: v
         for k, v in {
@@ -191,9 +178,10 @@ def ik_command(args: argparse.Namespace) -> int:
     from tdcr_mdn.ik import IKSettings, LikelihoodIK, Support
     from tdcr_mdn.ingest.clouds import read_cloud
     from tdcr_mdn.mdn.trained import load_model
+    from tdcr_mdn.schema import pipeline_config
 
     # the stage's settings and support: a pipeline config's (the schema's defaults fill the rest)
-    config = _pipeline_config(args.config)
+    config = pipeline_config(args.config)
     names = {f.name for f in fields(IKSettings)} - {"seed"}
     options = {k: v for k, v in config["ik"].items() if k in names}
     if args.reference:

@@ -200,3 +200,20 @@ def load_schema(path: str | Path) -> dict[str, Any]:
     schema = load_yaml(path, "schema")
     jsonschema.Draft202012Validator.check_schema(schema)
     return schema
+
+
+PIPELINE_SCHEMA = (
+    Path(__file__).resolve().parents[2] / "workflow" / "schemas" / "config.schema.yaml"
+)
+
+
+def pipeline_config(path: str | Path | None = None) -> dict[str, Any]:
+    """The pipeline config at ``path`` (None: an empty one), validated against the project's
+    schema, whose defaults fill every key left out: the one source of every default, for the
+    workflow, the CLI and the tests."""
+    if not PIPELINE_SCHEMA.is_file():
+        raise TdcrError(
+            f"{PIPELINE_SCHEMA}: the config schema is missing (a checkout of the project)"
+        )
+    source = str(path) if path else "the schema's defaults"
+    return validate(load_yaml(path) if path else {}, load_schema(PIPELINE_SCHEMA), source)

@@ -391,6 +391,19 @@ properties:
         maximum: 1024
         default: null
         description: torch threads of the batched passes; null = the job's threads (single calls use one)
+      budgets:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: >
+          the project's performance budgets (not the paper's numbers), each reported in
+          timing.json as met or not (meets_targets)
+        properties:
+          mdn_single_median_ms: {type: number, exclusiveMinimum: 0, default: 0.02, description: "the chosen model's single forward pass, median, ms"}
+          mdn_batched_us_per_configuration: {type: number, exclusiveMinimum: 0, default: 2.0, description: "the chosen model over all configurations in one batch, us per configuration"}
+          ratio_displacement_warm: {type: number, exclusiveMinimum: 0, default: 50.0, description: "warm-started Cosserat displacement solve over the single pass, at least"}
+          ratio_tension: {type: number, exclusiveMinimum: 0, default: 3.0, description: "Cosserat tension solve over the single pass, at least"}
+          stage_seconds: {type: number, exclusiveMinimum: 0, default: 120.0, description: "the timing stage's wall time, s, at most"}
   ik:
     type: object
     additionalProperties: false

@@ -14,7 +14,6 @@ from tdcr_mdn.timing.cosserat import (
 from tdcr_mdn.timing.stage import (
     CPP_BASELINE_TENSION_MEDIAN_MS,
     PAPER_TIMING_MS,
-    TIMING_TARGETS,
     TimingOutputs,
     TimingSettings,
     format_timing,
@@ -40,7 +39,6 @@ __all__ = [
     "COSSERAT_TARGETS_MS",
     "CPP_BASELINE_TENSION_MEDIAN_MS",
     "PAPER_TIMING_MS",
-    "TIMING_TARGETS",
     "CallTimes",
     "TimingOutputs",
     "TimingSettings",

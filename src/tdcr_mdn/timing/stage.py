@@ -45,6 +45,7 @@ class TimingSettings:
     batched_repeats: int
     path_step: float
     threads: int
+    budgets: dict[str, float]
     seed: int
 
     @classmethod
@@ -54,14 +55,9 @@ class TimingSettings:
 
 
 PAPER_TIMING_MS = {"mdn_mean": 0.33, "cosserat_tension_mean": 0.39}
-CPP_BASELINE_TENSION_MEDIAN_MS = 0.066  # the paper's C++ solver, tension -> shape, this machine
-TIMING_TARGETS = {
-    "mdn_single_median_ms": 0.02,
-    "mdn_batched_us_per_configuration": 2.0,
-    "ratio_displacement_warm": 50.0,
-    "ratio_tension": 3.0,
-    "stage_seconds": 120.0,
-}
+# quoted, not measured by any run: the project's figure for the paper's C++/Eigen solver, tension
+# -> shape, median on the project's reference machine (the paper reports 0.39 ms mean)
+CPP_BASELINE_TENSION_MEDIAN_MS = 0.066
 
 
 def _load_models(robot: str, models: dict[str, str]) -> tuple[Any, dict[str, Any]]:
@@ -177,18 +173,18 @@ def _meets_targets(
     ratios: dict[str, float],
     stage_seconds: float,
     chosen: str,
+    budgets: dict[str, float],
 ) -> dict[str, bool]:
-    """Each of TIMING_TARGETS met or not."""
+    """Each of the project's budgets (``timing.budgets``) met or not."""
     return {
         "mdn_single_median_ms": per_call[f"mdn {chosen}"].median_ms
-        <= TIMING_TARGETS["mdn_single_median_ms"],
+        <= budgets["mdn_single_median_ms"],
         "mdn_batched_us_per_configuration": chosen_batched_us
-        <= TIMING_TARGETS["mdn_batched_us_per_configuration"],
+        <= budgets["mdn_batched_us_per_configuration"],
         "ratio_displacement_warm": ratios["cosserat_displacement_warm_over_mdn_single"]
-        >= TIMING_TARGETS["ratio_displacement_warm"],
-        "ratio_tension": ratios["cosserat_tension_over_mdn_single"]
-        >= TIMING_TARGETS["ratio_tension"],
-        "stage_seconds": stage_seconds <= TIMING_TARGETS["stage_seconds"],
+        >= budgets["ratio_displacement_warm"],
+        "ratio_tension": ratios["cosserat_tension_over_mdn_single"] >= budgets["ratio_tension"],
+        "stage_seconds": stage_seconds <= budgets["stage_seconds"],
     }
 
 
@@ -284,13 +280,14 @@ def time_kinematics(
             "ratio": PAPER_TIMING_MS["cosserat_tension_mean"] / PAPER_TIMING_MS["mdn_mean"],
             "cpp_baseline_tension_median_ms_this_machine": CPP_BASELINE_TENSION_MEDIAN_MS,
         },
-        "targets": TIMING_TARGETS,
+        "targets": dict(settings.budgets),
         "meets_targets": _meets_targets(
             per_call,
             batched[chosen]["batch_all_us_per_configuration"],
             ratios,
             stage_seconds,
             chosen,
+            settings.budgets,
         ),
         "stage_seconds": stage_seconds,
     }
