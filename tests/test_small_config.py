@@ -171,22 +171,28 @@ def test_the_dataset_holds_every_configuration_its_split_and_points_inside_the_b
     assert_figures(results / "figures", "fig3_point_clouds.png", "dataset_spread.png")
 
 
-def test_ingestion_reports_the_misregistration_of_the_camera_with_a_calibration_error(results):
+def test_ingestion_measures_and_corrects_the_misregistration_of_the_calibrated_camera(results):
     # cameras.yaml carries the calibration error on cam_b (cam_a defines the robot frame), the
-    # true poses are in the simulator's truth; registration is off by default: the poses used
-    # are cameras.yaml's
+    # true poses are in the simulator's truth; registration is on by default: the poses used
+    # are the registered ones, closer to the truth than cameras.yaml's
     metadata = read_json(results / "dataset" / "dataset.json")
     registration = read_json(results / "ingest" / "registration.json")
     assert metadata["registration"]["cameras"] == registration["cameras"]
-    assert not registration["enabled"] and registration["reference_camera"] == "cam_a"
+    assert registration["enabled"] and registration["reference_camera"] == "cam_a"
     cameras_yaml = yaml.safe_load((results / "raw" / "cameras.yaml").read_text())["cameras"]
-    for name, entry in registration["cameras"].items():
-        assert entry["camera_to_robot"] == cameras_yaml[name]["camera_to_robot"]
-    before = registration["cameras"]["cam_b"]["misregistration"]["before"]
+    cam_a, cam_b = registration["cameras"]["cam_a"], registration["cameras"]["cam_b"]
+    assert cam_a["camera_to_robot"] == cameras_yaml["cam_a"]["camera_to_robot"]
+    assert cam_b["camera_to_robot"] != cameras_yaml["cam_b"]["camera_to_robot"]
+    before, after = cam_b["misregistration"]["before"], cam_b["misregistration"]["after"]
     assert before["translation_mm"] == pytest.approx(2.0)
     assert before["rotation_deg"] == pytest.approx(0.2)
-    cam_a = registration["cameras"]["cam_a"]["misregistration"]["before"]
-    assert cam_a == pytest.approx({"translation_mm": 0.0, "rotation_deg": 0.0}, abs=1e-9)
+    # the small config: about 0.17 mm, 0.02 deg (the bar at paper scale: 0.5 mm, 0.1 deg)
+    assert after["translation_mm"] < 0.5 and after["rotation_deg"] < 0.1
+    reference = cam_a["misregistration"]
+    assert reference["before"] == pytest.approx(
+        {"translation_mm": 0.0, "rotation_deg": 0.0}, abs=1e-9
+    )
+    assert reference["after"] == reference["before"]
     truth_cameras = read_json(results / "sim" / "truth" / "cameras.json")
     assert truth_cameras["cameras"]["cam_b"]["error"]["translation_mm"] == pytest.approx(2.0)
 

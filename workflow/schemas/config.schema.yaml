@@ -256,7 +256,7 @@ properties:
           cylinder, over some captures, once per dataset (src/tdcr_mdn/ingest/register.py and
           tube_model.py; results/ingest/registration.json)
         properties:
-          enabled: {type: boolean, default: false, description: "true refines the poses (on the simulated rig, 2 mm and 0.2 deg of calibration error to about 0.15 mm and 0.02 deg, docs/design.md); false uses cameras.yaml as it is"}
+          enabled: {type: boolean, default: true, description: "true refines the poses (on the simulated rig at paper scale, 2 mm and 0.2 deg of calibration error to about 0.1 mm and 0.02 deg, docs/design.md); false uses cameras.yaml as it is (a rig whose tube the fit cannot follow: the job stops and says so)"}
           captures: {type: integer, minimum: 1, maximum: 10000, default: 96, description: "captures whose clouds are registered, the first ones of each shard in time (each read from both cameras' recordings; at paper scale 48 leave about 0.2 mm and 0.03 deg, 96 about 0.05 mm and 0.02 deg)"}
           voxel_size: {type: number, exclusiveMinimum: 0, default: 0.001, description: "m, each camera's cloud of the robot downsampled before the fit"}
           max_correspondence_distance: {type: number, exclusiveMinimum: 0, default: 0.001, description: "m, the last of the fit's three gates on a point's distance to the other camera's tube (2, 1.5 and 1 times it): cameras.yaml must be within about 5 mm and 0.5 deg"}
