@@ -1,4 +1,4 @@
-"""Benchmark: Cosserat rod solves per call, on one core, against the issue's targets.
+"""Benchmark: Cosserat rod solves per call, on one core, against the project's budgets.
 
     python benchmarks/cosserat_speed.py --robot config/robot.yaml --samples 10000 \
         --out results/benchmarks/cosserat.json

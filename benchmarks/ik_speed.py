@@ -21,7 +21,6 @@ import json
 import os
 import sys
 import time
-from dataclasses import fields
 from pathlib import Path
 
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
@@ -37,7 +36,7 @@ from tdcr_mdn.schema import load_schema, load_yaml, validate  # noqa: E402
 from tdcr_mdn.timing import CallTimes, machine_info, pin_to_one_core  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-TARGET_MEDIAN_MS, TARGET_P95_MS = 10.0, 25.0  # per solve, one core (issue 23)
+TARGET_MEDIAN_MS, TARGET_P95_MS = 10.0, 25.0  # the project's budgets per solve, one core
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -52,8 +51,6 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     schema = load_schema(REPO / "workflow" / "schemas" / "config.schema.yaml")
     config = validate(load_yaml(args.config), schema, args.config)
-    names = {f.name for f in fields(IKSettings)} - {"seed", "reference"}
-    options = {k: v for k, v in config["ik"].items() if k in names}
     model = load_model(os.path.join(args.results, "models", "chosen"))
     test, metadata = load_split(os.path.join(args.results, "dataset"), args.split)
     support = Support(robot_limits(metadata), config["simulation"]["grid"]["max_total_pull"])
@@ -61,7 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     solvers = {
         path: LikelihoodIK(
             model,
-            IKSettings(**options, seed=config["seed"], reference=path == "reference"),
+            IKSettings.from_config(
+                config["ik"] | {"reference": path == "reference"}, config["seed"]
+            ),
             support,
         )
         for path in paths

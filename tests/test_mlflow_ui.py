@@ -135,7 +135,7 @@ def test_the_ui_shows_the_experiment_a_run_and_a_figure(server, browser):
     base, experiment_id, run_id = server
     # MLflow 3.18's UI takes an experiment's kind from its GenAI / Model training switch (the
     # URL's workflowType, else the browser's last choice, else GenAI), not from the
-    # experiment's mlflow.experimentKind tag: the README's URL names the mode
+    # experiment's mlflow.experimentKind tag: the URL in docs/running.md names the mode
     browser.get(f"{base}/#/experiments/{experiment_id}?workflowType=machine_learning")
     body = lambda: browser.find_element("tag name", "body").text  # noqa: E731
     wait_for(browser, lambda: "tdcr-mdn-reproduction" in body(), "the experiment's name")

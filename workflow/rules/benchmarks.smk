@@ -7,7 +7,7 @@ rule benchmarks:
 
 
 rule benchmark_cosserat:
-    """Cosserat rod solves per call on one core, against the issue's targets."""
+    """Cosserat rod solves per call on one core, against the project's budgets."""
     input:
         robot=ROBOT_SPEC,
     output:

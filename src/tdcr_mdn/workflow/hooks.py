@@ -110,7 +110,7 @@ def on_success(say: Callable[[str], Any] = print, parent_file: Path = PARENT_RUN
         tracker.set_status(run_id, "FINISHED")
         say(f"MLflow: parent run {run_id} FINISHED")
         # MLflow 3.18's UI opens an experiment on its GenAI page unless the URL asks for the
-        # model-training view (README, "MLflow")
+        # model-training view (docs/running.md, "MLflow")
         page = f"#/experiments/{tracker.experiment_id}?workflowType=machine_learning"
         if tracker.uri.startswith(("http://", "https://")):
             say(f"MLflow: the runs at {tracker.uri.rstrip('/')}/{page}")
