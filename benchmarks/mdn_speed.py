@@ -34,6 +34,7 @@ from tdcr_mdn.mdn.fast import FastGMM  # noqa: E402
 from tdcr_mdn.mdn.model import MixtureDensityNetwork  # noqa: E402
 from tdcr_mdn.mdn.settings import TrainSettings  # noqa: E402
 from tdcr_mdn.mdn.trained import TrainedModel, load_model  # noqa: E402
+from tdcr_mdn.schema import pipeline_config  # noqa: E402
 from tdcr_mdn.timing import (  # noqa: E402
     machine_info,
     pin_to_one_core,
@@ -74,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         model = TrainedModel(
             MixtureDensityNetwork(4, args.components),
             Normalisation(limits, np.zeros(3), np.ones(3)),
-            TrainSettings(components=args.components),
+            TrainSettings.from_config(pipeline_config()["train"], 0, args.components),
             {},
         )
     rng = np.random.default_rng(0)

@@ -37,7 +37,10 @@ from tdcr_mdn.mdn.trained import TrainedModel, load_model  # noqa: E402
 from tdcr_mdn.planning.environment import CavitySettings, chest_cavity  # noqa: E402
 from tdcr_mdn.planning.prm import ValidityChecker  # noqa: E402
 from tdcr_mdn.planning.stage import StateBound  # noqa: E402
+from tdcr_mdn.schema import pipeline_config  # noqa: E402
 from tdcr_mdn.timing import machine_info, pin_to_one_core, time_calls  # noqa: E402
+
+CONFIG = os.path.join("config", "config.yaml")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -61,9 +64,11 @@ def main(argv: list[str] | None = None) -> int:
         )
         limits = np.array([[-0.01, 0.04]] * 4)
         norm = Normalisation(limits, np.array([0.0, 0.0, 0.1]), np.array([0.03, 0.03, 0.05]))
-        model = TrainedModel(MixtureDensityNetwork(4, 5), norm, TrainSettings(components=5), {})
-    environment = chest_cavity(CavitySettings())
-    bound = StateBound(model, environment, 6.0)
+        settings = TrainSettings.from_config(pipeline_config()["train"], 0, 5)
+        model = TrainedModel(MixtureDensityNetwork(4, 5), norm, settings, {})
+    planning = pipeline_config(CONFIG)["planning"]
+    environment = chest_cavity(CavitySettings.from_config(planning["environment"]["cavity"]))
+    bound = StateBound(model, environment, planning["ball_radius"])
     rng = np.random.default_rng(0)
     limits = model.normalisation.limits
     configurations = rng.uniform(limits[:, 0], limits[:, 1], size=(args.samples + 20, len(limits)))
@@ -89,20 +94,20 @@ def robot_trials(planning: str, trials: int) -> int:
     """Time the robot's trials along the trajectories of a planning.json."""
     import time
 
-    import yaml
-
     from tdcr_mdn.planning.robot_collision import robot_collision
     from tdcr_mdn.robot import CosseratRod, load_robot_spec
     from tdcr_mdn.robot.stochastic import RobotEffects
 
-    config = yaml.safe_load(open(os.path.join("config", "config.yaml")))
+    config = pipeline_config(CONFIG)
     rod = CosseratRod(load_robot_spec(config["robot"]))
     effects = RobotEffects.from_config(config["simulation"]["robot_effects"], rod.spec.n_tendons)
     report = json.loads(open(planning).read())
     trajectories = {k: np.array(v["states"]) for k, v in report["trajectories"].items()}
     began = time.perf_counter()
     workers = os.cpu_count() or 1
-    environment = chest_cavity(CavitySettings())
+    environment = chest_cavity(
+        CavitySettings.from_config(config["planning"]["environment"]["cavity"])
+    )
     out = robot_collision(rod, effects, environment, trajectories, trials, 0, workers=workers)
     seconds = time.perf_counter() - began
     summary = {

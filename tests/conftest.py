@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 import urllib.request
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,7 @@ from tdcr_mdn.mdn.model import MixtureDensityNetwork
 from tdcr_mdn.mdn.settings import TrainSettings
 from tdcr_mdn.mdn.trained import TrainedModel
 from tdcr_mdn.robot import CosseratRod, load_robot_spec, robot_spec_from_dict
+from tdcr_mdn.schema import pipeline_config
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER_ROBOT = REPO / "config" / "robot.yaml"
@@ -36,6 +38,21 @@ BACKBONE = {
     "youngs_modulus": 9.1e7,
     "poisson_ratio": 0.3,
 }
+
+
+@cache
+def _schema_defaults() -> dict:
+    return pipeline_config()
+
+
+def schema_section(name: str, **overrides) -> dict:
+    """A copy of the schema's defaults for the config section ``name`` (dotted for a nested one,
+    ``"ingest.register"``), its keys in ``overrides`` replaced: the settings a test builds with
+    ``X.from_config``."""
+    section = _schema_defaults()
+    for part in name.split("."):
+        section = section[part]
+    return {**copy.deepcopy(section), **overrides}
 
 
 def spec_dict(tendons: list[dict], **backbone) -> dict:
@@ -109,7 +126,9 @@ def untrained_model(
     return TrainedModel(
         network,
         Normalisation(limits, np.asarray(centre, dtype=float), np.asarray(scale, dtype=float)),
-        TrainSettings(components=components, hidden=hidden, depth=depth),
+        TrainSettings.from_config(
+            schema_section("train", hidden=hidden, depth=depth), 0, components
+        ),
         {},
     )
 

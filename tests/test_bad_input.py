@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from conftest import PAPER_ROBOT, run_cli
+from conftest import PAPER_ROBOT, run_cli, schema_section
 
 from tdcr_mdn.cli import main
 from tdcr_mdn.cli_commands import print_json
@@ -59,7 +59,7 @@ def files(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("files")
     write_dataset_folder(root / "dataset")
     data, metadata = load_split(root / "dataset", "train")
-    settings = TrainSettings(components=2, hidden=8, depth=1, epochs=1)
+    settings = TrainSettings.from_config(schema_section("train", hidden=8, depth=1, epochs=1), 0, 2)
     save_model(train(data, robot_limits(metadata), settings), root / "model")
     return root
 
@@ -387,7 +387,11 @@ def test_a_diverging_training_is_an_error(files, monkeypatch):
     monkeypatch.setattr(train_module, "_batch_nll", lambda *a: original(*a) * float("nan"))
     data, metadata = load_split(files / "dataset", "train")
     with pytest.raises(TdcrError, match="training diverged: no epoch gave a finite validation"):
-        train(data, robot_limits(metadata), TrainSettings(components=2, hidden=8, epochs=3))
+        train(
+            data,
+            robot_limits(metadata),
+            TrainSettings.from_config(schema_section("train", hidden=8, epochs=3), 0, 2),
+        )
 
 
 def test_collision_probability_reads_only_a_gmm_file(files, tmp_path, capsys):
@@ -490,11 +494,11 @@ def test_ik_bounds_its_seed(files, capsys):
 
 def test_settings_from_the_pipeline_are_checked_for_type_too():
     with pytest.raises(TdcrError, match="hidden: True is not an integer"):
-        TrainSettings(hidden=True)
+        TrainSettings.from_config(schema_section("train", hidden=True), 0, 5)
     with pytest.raises(TdcrError, match=r"validation_fraction: 1.0 is not in \(0, 1\)"):
-        TrainSettings(validation_fraction=1.0)
+        TrainSettings.from_config(schema_section("train", validation_fraction=1.0), 0, 5)
     with pytest.raises(TdcrError, match="learning_rate: 'fast' is not a number"):
-        TrainSettings(learning_rate="fast")
+        TrainSettings.from_config(schema_section("train", learning_rate="fast"), 0, 5)
 
 
 # -- 5. the contract, as a user meets it ---------------------------------------------------------

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import schema_section
 from librealsense_recorder import (
     PLANE_NORMAL,
     PLANE_OFFSET,
@@ -39,7 +40,6 @@ from tdcr_mdn.capture.raw import CameraRecord
 from tdcr_mdn.capture.realsense import DISTORTION_MODELS, StreamIntrinsics
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.ingest.pointcloud import (
-    BoundingBox,
     bag_to_points,
     deproject,
     deproject_pixels,
@@ -270,10 +270,12 @@ def test_ingest_shard_on_a_librealsense_bag(tmp_path):
         for f in frames
     ]
     every = np.concatenate(clouds)
-    crop = BoundingBox(np.percentile(every, 15, axis=0), np.percentile(every, 85, axis=0))
+    box = {"min": np.percentile(every, 15, axis=0), "max": np.percentile(every, 85, axis=0)}
     cameras = [CameraRecord("cam", "000000000001", {0: bag.name}, transform)]
 
-    points, stats = ingest_shard(bag.parent, captures, cameras, 0, IngestOptions(crop))
+    options = IngestOptions.from_config(schema_section("ingest", crop=box))
+    crop = options.crop
+    points, stats = ingest_shard(bag.parent, captures, cameras, 0, options)
 
     in_window = {10: [1, 2], 11: list(range(4, len(frames)))}
     assert stats.frames == len(frames)

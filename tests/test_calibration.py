@@ -6,11 +6,9 @@ import json
 
 import numpy as np
 import pytest
-import yaml
 from conftest import run_cli, untrained_model, write_synthetic
 from test_mdn import sample_known
 
-from tdcr_mdn.mdn import calibration as calibration_module
 from tdcr_mdn.mdn.calibration import calibration, calibration_summary, hdr_coverage
 from tdcr_mdn.mdn.data import ConfigurationPoints
 from tdcr_mdn.mdn.trained import TrainedModel, save_model
@@ -70,15 +68,6 @@ def test_a_mixture_twice_too_narrow_is_caught_with_the_chi_square_answer():
     np.testing.assert_allclose(summary["observed"], expected, atol=0.03)
     assert summary["calibration_error"] > 0.25
     assert np.all(np.array(summary["observed"]) < levels)  # below the diagonal: too narrow
-
-
-def test_the_defaults_are_the_schemas():
-    schema = yaml.safe_load(open("workflow/schemas/config.schema.yaml"))
-    section = schema["properties"]["evaluation"]["properties"]["calibration"]["properties"]
-    assert section["samples"]["default"] == calibration_module.SAMPLES
-    assert section["points_per_configuration"]["default"] == (
-        calibration_module.POINTS_PER_CONFIGURATION
-    )
 
 
 def test_the_evaluate_command_prints_the_calibration(tmp_path):

@@ -12,11 +12,10 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
-from conftest import REPO
+from conftest import REPO, schema_section
 
 from tdcr_mdn.capture.camera import (
     CameraModel,
-    DepthNoise,
     VirtualCamera,
     check_rigid,
     look_at_transform,
@@ -56,7 +55,7 @@ def simulation_section(**changes) -> dict:
 
 
 def test_look_at_puts_the_target_on_the_principal_point():
-    model = CameraModel()
+    model = CameraModel.from_config(schema_section("simulation.camera_model"))
     transform = look_at_transform([0.3, 0.2, 0.15], [0.0, 0.01, 0.1])
     check_rigid(transform, "t")
     uv, z = project(np.array([[0.0, 0.01, 0.1]]), transform, model.intrinsics)
@@ -129,7 +128,8 @@ def test_the_calibration_error_is_what_the_config_says(paper_rod, tmp_path):
 
 def quiet_model(**noise) -> CameraModel:
     off = {"noise_per_m2": 0.0, "dropout": 0.0, "holes_per_frame": 0.0, "edge_dropout": 0.0}
-    return CameraModel(noise=DepthNoise(**{**off, **noise}))
+    noise = schema_section("simulation.camera_model.noise", **{**off, **noise})
+    return CameraModel.from_config(schema_section("simulation.camera_model", noise=noise))
 
 
 def test_a_plane_renders_at_its_closed_form_depth():

@@ -282,3 +282,56 @@ def test_start_up_stops_with_one_line(tmp_path, overlay, message):
     assert len(lines) == 1, result.stderr
     assert message.format(tmp=tmp_path) in lines[0]
     assert not (tmp_path / "work" / "results").exists()
+
+
+# Each class built from a config section, and the fields it may default itself: values the
+# schema does not hold. Every other default is the schema's (tdcr_mdn.schema.pipeline_config).
+SETTINGS_CLASSES = {
+    "tdcr_mdn.capture.camera.CameraModel": set(),
+    "tdcr_mdn.capture.camera.DepthNoise": set(),
+    "tdcr_mdn.capture.simulate.SimulationSettings": set(),
+    "tdcr_mdn.ik.solver.IKSettings": set(),
+    "tdcr_mdn.ik.stage.IKStageSettings": set(),
+    "tdcr_mdn.ingest.register.RegistrationOptions": set(),
+    "tdcr_mdn.ingest.shard.IngestOptions": set(),
+    "tdcr_mdn.mdn.settings.TrainSettings": {"validation_seed"},
+    "tdcr_mdn.mdn.stage.CalibrationSettings": set(),
+    "tdcr_mdn.planning.environment.CavitySettings": {"base_pose"},
+    "tdcr_mdn.planning.optimise.OptimisationSettings": set(),
+    "tdcr_mdn.planning.stage.PlanningSettings": set(),
+    "tdcr_mdn.planning.stage.PlanningStageSettings": set(),
+    "tdcr_mdn.robot.stochastic.RobotEffects": set(),
+    "tdcr_mdn.timing.stage.TimingSettings": set(),
+}
+
+
+@pytest.mark.parametrize("name", sorted(SETTINGS_CLASSES))
+def test_settings_classes_take_their_defaults_from_the_schema_alone(name):
+    import dataclasses
+    import importlib
+
+    module, _, attribute = name.rpartition(".")
+    cls = getattr(importlib.import_module(module), attribute)
+    defaulted = {
+        f.name
+        for f in dataclasses.fields(cls)
+        if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
+    }
+    assert defaulted <= SETTINGS_CLASSES[name], f"{name}: defaults of its own for {defaulted}"
+
+
+def test_the_calibration_and_the_command_line_take_the_schemas_defaults():
+    import inspect
+
+    from tdcr_mdn.cli import build_parser
+    from tdcr_mdn.mdn.calibration import calibration, hdr_coverage
+
+    for function in (calibration, hdr_coverage):
+        parameters = inspect.signature(function).parameters
+        for name in ("samples", "points_per_configuration"):
+            assert parameters[name].default is inspect.Parameter.empty, (function, name)
+    parser = build_parser()
+    evaluate = parser.parse_args(["evaluate", "--model", "m", "--dataset", "d"])
+    assert evaluate.calibration_samples is None and evaluate.calibration_points is None
+    probability = parser.parse_args(["collision-probability", "--gmm", "g", "--mesh", "m"])
+    assert probability.ball_radius is None

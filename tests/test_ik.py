@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from conftest import PAPER_ROBOT, run_cli, untrained_model
+from conftest import PAPER_ROBOT, run_cli, schema_section, untrained_model
 from torch import nn
 
 from tdcr_mdn.errors import TdcrError
@@ -64,7 +64,7 @@ def linear_model() -> TrainedModel:
     return TrainedModel(
         LinearGaussian(),
         Normalisation(LIMITS, np.zeros(3), np.ones(3)),
-        TrainSettings(components=1),
+        TrainSettings.from_config(schema_section("train"), 0, 1),
         {},
     )
 
@@ -87,7 +87,9 @@ def draw(model: TrainedModel, z: np.ndarray, n: int, seed: int = 0) -> np.ndarra
 @pytest.mark.parametrize("z_true", [[0.3, -0.4], [-0.9, 0.8], [0.0, 0.0]])
 def test_ik_recovers_the_configuration_of_a_known_gmm(z_true):
     model = linear_model()
-    solver = LikelihoodIK(model, IKSettings(points=2000, tolerance=1e-10))
+    solver = LikelihoodIK(
+        model, IKSettings.from_config(schema_section("ik", points=2000, tolerance=1e-10), 0)
+    )
     cloud = draw(model, np.array(z_true), 2000)
     solution = solver.solve(cloud)
     expected = solver.displacements(closed_form(model, cloud))
@@ -106,7 +108,7 @@ def test_ik_recovers_the_configuration_of_a_known_gmm(z_true):
 
 def test_limits_are_respected_and_far_clouds_get_the_best_feasible_answer():
     model = linear_model()
-    solver = LikelihoodIK(model)
+    solver = LikelihoodIK(model, IKSettings.from_config(schema_section("ik"), 0))
     beyond = draw(model, np.array([1.8, -0.5]), 500)  # tendon 1 would need more than its limit
     solution = solver.solve(beyond)
     assert np.all(solution.displacements >= LIMITS[:, 0]) and np.all(
@@ -154,7 +156,9 @@ def test_answers_and_starts_stay_inside_the_support():
     every start and every candidate of the sweep is inside as well."""
     model = linear_model()
     support = Support(LIMITS, max_total_pull=0.03)
-    solver = LikelihoodIK(model, IKSettings(random_starts=3), support)
+    solver = LikelihoodIK(
+        model, IKSettings.from_config(schema_section("ik", random_starts=3), 0), support
+    )
     z_true = solver.scaled(np.array([0.035, 0.015]))
     cloud = draw(model, z_true, 500)
     solution = solver.solve(cloud, guesses=np.array([[0.04, 0.02]]))  # a guess outside
@@ -170,7 +174,9 @@ def test_answers_and_starts_stay_inside_the_support():
     scores = solver.mean_nll(solver.scaled(feasible), solver._normalised(cloud))
     assert solution.nll <= scores.min() + 1e-9
     # without the cap the same cloud gets its own configuration back (outside the cap)
-    free = LikelihoodIK(model, IKSettings(), Support(LIMITS)).solve(cloud)
+    free = LikelihoodIK(
+        model, IKSettings.from_config(schema_section("ik"), 0), Support(LIMITS)
+    ).solve(cloud)
     assert np.clip(free.displacements, 0, None).sum() > 0.045
 
 
@@ -197,7 +203,9 @@ def test_the_objective_gradient_is_autograd_through_the_whole_model(reference):
     value and gradient against autograd through the model's own torch density, and against
     central differences."""
     model = perturbed_model()
-    solver = LikelihoodIK(model, IKSettings(reference=reference))
+    solver = LikelihoodIK(
+        model, IKSettings.from_config(schema_section("ik", reference=reference), 0)
+    )
     assert solver.compiled is not reference
     points = model.normalisation.points(np.random.default_rng(0).normal(0, 0.05, (300, 3)))
     weights = np.random.default_rng(3).uniform(0.5, 1.5, len(points))
@@ -264,10 +272,14 @@ def test_the_compiled_and_reference_paths_give_the_same_answers():
     side by side on the same cases."""
     model = perturbed_model(n_tendons=4, components=3)
     support = Support(model.normalisation.limits, max_total_pull=0.05)
-    settings = IKSettings(points=200, coarse_candidates=64)
+    settings = IKSettings.from_config(schema_section("ik", points=200, coarse_candidates=64), 0)
     compiled = LikelihoodIK(model, settings, support)
     reference = LikelihoodIK(
-        model, IKSettings(points=200, coarse_candidates=64, reference=True), support
+        model,
+        IKSettings.from_config(
+            schema_section("ik", points=200, coarse_candidates=64, reference=True), 0
+        ),
+        support,
     )
     clouds = [
         model.gmm(d).sample(400, np.random.default_rng(i))
@@ -368,7 +380,9 @@ def test_the_evaluation_reports_every_method_and_its_figures(tmp_path):
     test, train = data.subset(np.arange(3)), data.subset(np.arange(3, 6))
     offgrid = data.subset(np.arange(6, 7))
     model = random_model(2, limits)
-    settings = IKSettings(points=50, coarse_candidates=16, chamfer_samples=100)
+    settings = IKSettings.from_config(
+        schema_section("ik", points=50, coarse_candidates=16, chamfer_samples=100), 0
+    )
     support = Support(limits, max_total_pull=0.05)
     nearest = NearestTraining(train, 50, 32, 0)
     rows = evaluate_ik(model, test, train, settings, robot, truth, support=support, nearest=nearest)
@@ -446,7 +460,9 @@ def test_the_ik_command_prints_its_json_contract(tmp_path):
     assert len(answer["displacements"]) == 2 and isinstance(answer["iterations"], int)
     assert np.all(np.array(answer["displacements"]) >= LIMITS[:, 0])
     assert np.all(np.array(answer["displacements"]) <= LIMITS[:, 1])
-    expected = LikelihoodIK(model).nll(np.array(answer["displacements"]), cloud.astype(np.float32))
+    expected = LikelihoodIK(model, IKSettings.from_config(schema_section("ik"), 0)).nll(
+        np.array(answer["displacements"]), cloud.astype(np.float32)
+    )
     assert answer["nll"] == pytest.approx(expected, rel=1e-6)
     # the stage's support by default (the schema's cap, 75 mm: not binding for two tendons of
     # 40 + 20 mm), a tighter one given (or from a config), torch's path on request

@@ -10,9 +10,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import schema_section
 
 from tdcr_mdn.capture.bag_writer import RealSenseBagWriter
-from tdcr_mdn.capture.camera import CameraModel, DepthNoise, VirtualCamera, look_at_transform
+from tdcr_mdn.capture.camera import CameraModel, VirtualCamera, look_at_transform
 from tdcr_mdn.capture.raw import CameraRecord, read_captures_csv, write_captures_csv
 from tdcr_mdn.capture.realsense import StreamIntrinsics
 from tdcr_mdn.capture.scene import Mesh, surroundings
@@ -24,12 +25,21 @@ from tdcr_mdn.ingest.dataset import (
     split_counts,
     write_dataset,
 )
-from tdcr_mdn.ingest.pointcloud import BoundingBox, deproject, transform_points
+from tdcr_mdn.ingest.pointcloud import deproject, transform_points
 from tdcr_mdn.ingest.shard import IngestOptions, ingest_shard
 from tdcr_mdn.mdn.data import load_split
 
-QUIET = CameraModel(
-    noise=DepthNoise(noise_per_m2=0.0, dropout=0.0, holes_per_frame=0.0, edge_dropout=0.0)
+QUIET = CameraModel.from_config(
+    schema_section(
+        "simulation.camera_model",
+        noise=schema_section(
+            "simulation.camera_model.noise",
+            noise_per_m2=0.0,
+            dropout=0.0,
+            holes_per_frame=0.0,
+            edge_dropout=0.0,
+        ),
+    )
 )
 
 
@@ -96,8 +106,9 @@ def test_a_sphere_in_front_of_a_plane_is_recovered_to_sub_millimetre(tmp_path):
         }
     )
     cameras = [CameraRecord("cam", "1", {0: "cam_shard0.bag"}, transform)]
-    crop = BoundingBox(np.array([-0.1, -0.1, 0.003]), np.array([0.1, 0.1, 0.25]))
-    points, stats = ingest_shard(tmp_path, captures, cameras, 0, IngestOptions(crop))
+    crop = {"min": [-0.1, -0.1, 0.003], "max": [0.1, 0.1, 0.25]}
+    options = IngestOptions.from_config(schema_section("ingest", crop=crop))
+    points, stats = ingest_shard(tmp_path, captures, cameras, 0, options)
     assert stats.frames == 1 and stats.points_dropped_by_crop > 0  # table and mount went
     xyz = points[["x", "y", "z"]].to_numpy(dtype=np.float64)
     assert points["capture_id"].eq(7).all() and points["config_id"].eq(3).all()
@@ -152,8 +163,9 @@ def _two_capture_shard(
             "d1": [0.0, 0.01],
         }
     )
-    crop = BoundingBox(np.array([-0.1, -0.1, 0.0]), np.array([0.1, 0.1, 0.2]))
-    return captures, [CameraRecord("c", "1", {0: "c.bag"}, transform)], IngestOptions(crop)
+    crop = {"min": [-0.1, -0.1, 0.0], "max": [0.1, 0.1, 0.2]}
+    options = IngestOptions.from_config(schema_section("ingest", crop=crop))
+    return captures, [CameraRecord("c", "1", {0: "c.bag"}, transform)], options
 
 
 def test_frames_go_to_the_capture_whose_window_holds_them(tmp_path):
@@ -178,7 +190,8 @@ def test_a_capture_without_frames_names_the_bag_and_row(tmp_path):
 
 def test_a_crop_that_removes_a_whole_capture_is_reported(tmp_path):
     captures, cameras, _ = _two_capture_shard(tmp_path, [(0.0, 0.0), (0.5, 0.5)], [0.0, 0.5])
-    far = IngestOptions(BoundingBox(np.array([-0.1, 0.025, 0.0]), np.array([0.1, 0.1, 0.2])))
+    crop = {"min": [-0.1, 0.025, 0.0], "max": [0.1, 0.1, 0.2]}
+    far = IngestOptions.from_config(schema_section("ingest", crop=crop))
     points, stats = ingest_shard(tmp_path, captures, cameras, 0, far)
     assert stats.captures_without_points == [10]
     assert set(points["capture_id"]) == {11}

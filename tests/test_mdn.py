@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import run_cli, untrained_model, write_synthetic
+from conftest import run_cli, schema_section, untrained_model, write_synthetic
 from scipy.stats import multivariate_normal
 
 from tdcr_mdn.errors import TdcrError
@@ -171,16 +171,20 @@ def test_k1_matches_the_closed_form_gaussian_fit(tmp_path):
     model = train(
         data,
         robot_limits(metadata),
-        TrainSettings(
-            components=1,
-            hidden=16,
-            depth=1,
-            learning_rate=0.01,
-            points_per_configuration=200,
-            batch_configurations=16,
-            epochs=300,
-            patience=300,
-            validation_fraction=0.2,
+        TrainSettings.from_config(
+            schema_section(
+                "train",
+                hidden=16,
+                depth=1,
+                learning_rate=0.01,
+                points_per_configuration=200,
+                batch_configurations=16,
+                epochs=300,
+                patience=300,
+                validation_fraction=0.2,
+            ),
+            0,
+            1,
         ),
     )
     xyz = data.points.astype(np.float64)
@@ -228,16 +232,19 @@ def test_a_known_conditional_gmm_is_learned_to_its_true_nll(tmp_path):
     model = train(
         data,
         robot_limits(metadata),
-        TrainSettings(
-            components=2,
-            hidden=64,
-            depth=2,
-            learning_rate=0.005,
-            points_per_configuration=128,
-            batch_configurations=16,
-            epochs=150,
-            patience=40,
-            seed=3,
+        TrainSettings.from_config(
+            schema_section(
+                "train",
+                hidden=64,
+                depth=2,
+                learning_rate=0.005,
+                points_per_configuration=128,
+                batch_configurations=16,
+                epochs=150,
+                patience=40,
+            ),
+            3,
+            2,
         ),
     )
     nll, _ = dataset_nll(model, test)
@@ -254,13 +261,17 @@ def test_save_and_load_give_identical_outputs(tmp_path):
     model = train(
         data,
         robot_limits(metadata),
-        TrainSettings(
-            components=3,
-            hidden=8,
-            depth=1,
-            epochs=2,
-            points_per_configuration=8,
-            validation_fraction=0.3,
+        TrainSettings.from_config(
+            schema_section(
+                "train",
+                hidden=8,
+                depth=1,
+                epochs=2,
+                points_per_configuration=8,
+                validation_fraction=0.3,
+            ),
+            0,
+            3,
         ),
     )
     save_model(model, tmp_path / "model")
@@ -309,23 +320,27 @@ def test_the_cosine_schedule_falls_from_the_learning_rate_to_a_hundredth(tmp_pat
     assert np.all(np.diff(factors) < 0)
     assert set(_scheduled_rates("constant", 3e-3, 101)) == {3e-3}
     with pytest.raises(TdcrError, match="learning_rate_schedule: 'linear' is not one of"):
-        TrainSettings(learning_rate_schedule="linear")
+        TrainSettings.from_config(schema_section("train", learning_rate_schedule="linear"), 0, 5)
 
     # and training follows it: the last step of the last epoch runs at a hundredth
     d = np.random.default_rng(3).uniform(-0.01, 0.04, (12, 2))
     write_synthetic(tmp_path / "ds", d, sample_known, 50)
     data, metadata = load_split(tmp_path / "ds", "train")
     for schedule, last in (("cosine", 0.01), ("constant", 1.0)):
-        settings = TrainSettings(
-            components=1,
-            hidden=8,
-            depth=1,
-            epochs=4,
-            patience=10,
-            points_per_configuration=8,
-            batch_configurations=4,
-            learning_rate=0.002,
-            learning_rate_schedule=schedule,
+        settings = TrainSettings.from_config(
+            schema_section(
+                "train",
+                hidden=8,
+                depth=1,
+                epochs=4,
+                patience=10,
+                points_per_configuration=8,
+                batch_configurations=4,
+                learning_rate=0.002,
+                learning_rate_schedule=schedule,
+            ),
+            0,
+            1,
         )
         rates = train(data, robot_limits(metadata), settings).history["learning_rate"]
         assert len(rates) == 4 and rates[-1] == pytest.approx(0.002 * last)
@@ -346,7 +361,7 @@ def _fixed_model(means_bias: list[float], logits_bias: list[float]):
     return TrainedModel(
         network,
         Normalisation(np.array(LIMITS), np.zeros(3), np.ones(3)),
-        TrainSettings(components=k),
+        TrainSettings.from_config(schema_section("train"), 0, k),
         {},
     )
 
@@ -497,15 +512,18 @@ def test_seeds_are_distinct_reproducible_and_share_the_validation_split(tmp_path
     data, metadata = load_split(tmp_path / "ds", "train")
 
     def settings(seed, validation_seed=0):
-        return TrainSettings(
-            components=2,
-            hidden=8,
-            depth=1,
-            epochs=2,
-            points_per_configuration=8,
-            validation_fraction=0.25,
-            seed=seed,
-            validation_seed=validation_seed,
+        return TrainSettings.from_config(
+            schema_section(
+                "train",
+                hidden=8,
+                depth=1,
+                epochs=2,
+                points_per_configuration=8,
+                validation_fraction=0.25,
+            ),
+            seed,
+            2,
+            validation_seed,
         )
 
     held = [split_training(data, settings(s))[1].config_ids for s in (0, 1, 2)]
@@ -523,12 +541,12 @@ def test_seeds_are_distinct_reproducible_and_share_the_validation_split(tmp_path
     means = [np.stack([g.means for g in m.mixtures(d)]) for m in (one, other)]
     assert not np.allclose(*means)
     with pytest.raises(TdcrError, match="validation_seed: -1"):
-        TrainSettings(validation_seed=-1)
+        TrainSettings.from_config(schema_section("train"), 0, 5, -1)
 
 
 def test_bad_input_gives_clear_errors(tmp_path):
     with pytest.raises(TdcrError, match="components: 0 must be >= 1"):
-        TrainSettings(components=0)
+        TrainSettings.from_config(schema_section("train"), 0, 0)
     with pytest.raises(TdcrError, match="not found"):
         load_split(tmp_path / "nothing", "train")
     d = np.random.default_rng(4).uniform(-0.01, 0.04, (8, 2))
@@ -614,7 +632,7 @@ def test_the_compiled_forward_pass_equals_the_torch_model(hidden, components):
     model = TrainedModel(
         network,
         Normalisation(np.array(LIMITS), np.array([0.0, 0.01, 0.1]), np.array([0.03, 0.02, 0.05])),
-        TrainSettings(components=components, hidden=hidden, depth=3),
+        TrainSettings.from_config(schema_section("train", hidden=hidden, depth=3), 0, components),
         {},
     )
     fast = FastGMM(model)

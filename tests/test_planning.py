@@ -10,7 +10,7 @@ import json
 import numpy as np
 import pytest
 import trimesh
-from conftest import run_cli, untrained_model
+from conftest import run_cli, schema_section, untrained_model
 from scipy.stats import norm
 from test_stochastic import EFFECTS  # the stochastic robot of the paper-scale config
 
@@ -27,7 +27,6 @@ from tdcr_mdn.planning.body_collision import (
     tube_collides,
 )
 from tdcr_mdn.planning.collision import (
-    DEFAULT_RADIUS,
     clopper_pearson,
     component_bounds,
     monte_carlo_state,
@@ -48,6 +47,7 @@ from tdcr_mdn.planning.robot_trials import Body, TrialShapes, simulate_trials
 from tdcr_mdn.planning.stage import PlanningSettings, plan
 from tdcr_mdn.robot.stochastic import RobotEffects
 
+BALL_RADIUS = schema_section("planning")["ball_radius"]  # 6 (whitened)
 TAIL = 1.1e-7  # P(chi2_3 > 36): what leaving the radius-6 ball adds to every bound
 
 
@@ -66,7 +66,7 @@ def test_one_gaussian_beside_a_large_flat_obstacle(sigmas):
     axes' spread (the obstacle: a 10 m box, free space outside it)."""
     b = 0.03
     environment = box([b, -5, -5], [b + 10, 5, 5], "outside")
-    bound, per_component = state_bound(gaussian([0, 0, 0], sigmas), environment)
+    bound, per_component = state_bound(gaussian([0, 0, 0], sigmas), environment, BALL_RADIUS)
     expected = norm.sf(b / sigmas[0])
     assert bound == pytest.approx(expected, abs=TAIL)
     assert bound >= expected
@@ -77,7 +77,7 @@ def test_a_gaussian_inside_a_closed_box_gets_the_sum_over_its_faces():
     lo, hi = np.array([-0.03, -0.02, -0.05]), np.array([0.04, 0.025, 0.06])
     mean, sigmas = np.array([0.005, -0.002, 0.01]), np.array([0.012, 0.01, 0.02])
     environment = box(lo, hi, "inside")
-    bounds, constraints = component_bounds(gaussian(mean, sigmas), environment)
+    bounds, constraints = component_bounds(gaussian(mean, sigmas), environment, BALL_RADIUS)
     expected = sum(norm.sf((mean - lo) / sigmas)) + sum(norm.sf((hi - mean) / sigmas))
     assert bounds[0] == pytest.approx(expected, abs=TAIL)
     assert constraints[0] == 6  # one half-space per face
@@ -95,12 +95,14 @@ def test_a_rotated_box_gives_the_same_bound_in_the_whitened_frame():
     plain = state_bound(
         GaussianMixture.from_covariances([1.0], [mean], [covariance]),
         Environment(mesh.vertices, mesh.faces, "inside", np.eye(4), "box"),
+        BALL_RADIUS,
     )[0]
     turned = state_bound(
         GaussianMixture.from_covariances(
             [1.0], [rotation @ mean], [rotation @ covariance @ rotation.T]
         ),
         Environment(mesh.vertices @ rotation.T, mesh.faces, "inside", np.eye(4), "box"),
+        BALL_RADIUS,
     )[0]
     assert turned == pytest.approx(plain, rel=1e-9)
 
@@ -126,12 +128,12 @@ def test_the_bound_holds_against_monte_carlo_on_random_meshes(seed):
     covariances = factors @ factors.transpose(0, 2, 1) + np.eye(3) * 2e-5
     weights = rng.dirichlet(np.ones(k))
     gmm = GaussianMixture.from_covariances(weights, means, covariances)
-    bound, _ = state_bound(gmm, cavity)
+    bound, _ = state_bound(gmm, cavity, BALL_RADIUS)
     mc = monte_carlo_state(gmm, cavity, 200_000, rng, alpha=0.01)
     assert 0 < mc.estimate and bound >= mc.low
     # the same blob as an obstacle, the Gaussian beside it
     obstacle = Environment(vertices + np.array([0.09, 0, 0]), faces, "outside", np.eye(4), "blob")
-    bound, _ = state_bound(gmm, obstacle)
+    bound, _ = state_bound(gmm, obstacle, BALL_RADIUS)
     mc = monte_carlo_state(gmm, obstacle, 200_000, rng, alpha=0.01)
     assert bound >= mc.low
 
@@ -141,16 +143,22 @@ def test_a_mean_outside_free_space_gets_bound_one_and_states_combine_by_eq_10():
     gmm = GaussianMixture.from_covariances(
         [0.3, 0.7], [[0.0, 0.0, 0.0], [0.2, 0.0, 0.0]], [np.eye(3) * 1e-6] * 2
     )
-    bounds, _ = component_bounds(gmm, environment)
+    bounds, _ = component_bounds(gmm, environment, BALL_RADIUS)
     assert bounds[1] == 1.0 and bounds[0] < 1e-6
-    assert state_bound(gmm, environment)[0] == pytest.approx(0.7, abs=1e-6)
+    assert state_bound(gmm, environment, BALL_RADIUS)[0] == pytest.approx(0.7, abs=1e-6)
     assert trajectory_bound([0.1, 0.2]) == pytest.approx(1 - 0.9 * 0.8)
 
 
 def test_the_generated_cavity_is_watertight_seeded_and_holds_the_robot():
-    a = chest_cavity(CavitySettings(seed=0))
-    b = chest_cavity(CavitySettings(seed=0))
-    c = chest_cavity(CavitySettings(seed=1))
+    a = chest_cavity(
+        CavitySettings.from_config(schema_section("planning.environment.cavity", seed=0))
+    )
+    b = chest_cavity(
+        CavitySettings.from_config(schema_section("planning.environment.cavity", seed=0))
+    )
+    c = chest_cavity(
+        CavitySettings.from_config(schema_section("planning.environment.cavity", seed=1))
+    )
     np.testing.assert_array_equal(a.vertices, b.vertices)
     assert not np.allclose(a.vertices, c.vertices)
     straight = np.column_stack([np.zeros(21), np.zeros(21), np.linspace(0, 0.2, 21)])
@@ -162,7 +170,9 @@ def test_the_generated_cavity_is_watertight_seeded_and_holds_the_robot():
 
 def test_user_meshes_frames_and_errors(tmp_path):
     pose = {"position": [0.1, -0.2, 0.3], "rotation_deg": [10, 0, 30]}
-    cavity = chest_cavity(CavitySettings(base_pose=pose))
+    cavity = chest_cavity(
+        CavitySettings.from_config(schema_section("planning.environment.cavity"), pose)
+    )
     cavity.save(tmp_path / "cavity.ply")
     again = load_environment(tmp_path / "cavity.ply", "inside", pose)
     np.testing.assert_allclose(again.vertices, cavity.vertices, atol=1e-6)
@@ -241,7 +251,10 @@ def test_the_optimisation_only_keeps_improvements_and_fixes_the_ends():
 
     states = discretise(np.array([[0.0, 0.0], [0.03, 0.03]]), 12)
     bounds = np.array([bound(q) for q in states])
-    settings = OptimisationSettings(iterations=40, candidates=32, neighbourhood=0.005)
+    settings = OptimisationSettings.from_config(
+        schema_section("planning.optimisation", iterations=40, candidates=32, neighbourhood=0.005),
+        0,
+    )
     result = optimise_trajectory(states, bounds, bound, lambda a, b: True, limits, settings)
     values = [h["trajectory_bound"] for h in result.history]
     assert all(b <= a + 1e-15 for a, b in itertools.pairwise(values))
@@ -257,15 +270,20 @@ def random_model(limits) -> TrainedModel:
 def test_the_stage_plans_optimises_and_checks(tmp_path):
     limits = [[-0.01, 0.04]] * 4
     model = random_model(limits)
-    environment = chest_cavity(CavitySettings())
-    settings = PlanningSettings(
-        start=(0.03, 0.0, 0.0, 0.0),
-        goal=(0.0, 0.0, 0.03, 0.0),
-        nodes=80,
-        states=10,
-        samples_per_state=5000,
-        optimisation=OptimisationSettings(iterations=8, candidates=16),
+    environment = chest_cavity(
+        CavitySettings.from_config(schema_section("planning.environment.cavity"))
     )
+    endpoints = {"start": [0.03, 0.0, 0.0, 0.0], "goal": [0.0, 0.0, 0.03, 0.0]}
+    cap = schema_section("simulation.grid")["max_total_pull"]
+    section = schema_section(
+        "planning",
+        **endpoints,
+        prm=schema_section("planning.prm", nodes=80),
+        states=10,
+        monte_carlo=schema_section("planning.monte_carlo", samples_per_state=5000),
+        optimisation=schema_section("planning.optimisation", iterations=8, candidates=16),
+    )
+    settings = PlanningSettings.from_config(section, 0, cap)
     report = plan(model, environment, settings)
     assert report["nominal"]["bound_holds"] and report["optimised"]["bound_holds"]
     assert report["optimised"]["bound"] <= report["nominal"]["bound"]
@@ -283,8 +301,14 @@ def test_the_stage_plans_optimises_and_checks(tmp_path):
     plot_fig7(report, str(tmp_path / "fig7.png"))
     for name in ("fig6.png", "fig7.png", "fig7_no_robot.png"):
         assert (tmp_path / name).stat().st_size > 20_000
-    blocked = PlanningSettings(start=(0.03, 0.0, 0.0, 0.0), goal=(0.0, 0.0, 0.03, 0.0))
-    tiny = chest_cavity(CavitySettings(semi_axes=(0.05, 0.05, 0.05), centre=(0, 0, 0.02)))
+    blocked = PlanningSettings.from_config(schema_section("planning", **endpoints), 0, cap)
+    tiny = chest_cavity(
+        CavitySettings.from_config(
+            schema_section(
+                "planning.environment.cavity", semi_axes=[0.05, 0.05, 0.05], centre=[0, 0, 0.02]
+            )
+        )
+    )
     with pytest.raises(TdcrError, match=r"planning\.start: .* the means of components"):
         plan(model, tiny, blocked)
 
@@ -316,7 +340,7 @@ def test_the_collision_probability_command(tmp_path):
     expected = state_bound(
         GaussianMixture.read_json(tmp_path / "gmm.json"),
         load_environment(tmp_path / "box.stl", "inside", None, check_base=False),
-        DEFAULT_RADIUS,
+        BALL_RADIUS,
     )[0]
     assert answer["bound"] == pytest.approx(expected, rel=1e-12)
     (tmp_path / "bad.json").write_text(json.dumps({"weights": [1.0], "means": [[0, 0]]}))
@@ -480,7 +504,9 @@ def test_the_plan_stays_inside_the_support():
     cap = 0.035
     limits = np.array([[-0.01, 0.04]] * 4)
     model = random_model(limits)
-    environment = chest_cavity(CavitySettings())
+    environment = chest_cavity(
+        CavitySettings.from_config(schema_section("planning.environment.cavity"))
+    )
     checker = ValidityChecker(model, environment, cap)
     start, goal = np.array([0.03, 0.0, 0.0, 0.0]), np.array([0.0, 0.0, 0.03, 0.0])
     roadmap = build_roadmap(checker, start, goal, 120, 8, 0.002, np.random.default_rng(0))
@@ -495,7 +521,9 @@ def test_the_plan_stays_inside_the_support():
         return checker.in_support(q)
 
     states = discretise(roadmap.nodes[roadmap.path], 8)
-    settings = OptimisationSettings(iterations=6, candidates=16, neighbourhood=0.01)
+    settings = OptimisationSettings.from_config(
+        schema_section("planning.optimisation", iterations=6, candidates=16, neighbourhood=0.01), 0
+    )
     result = optimise_trajectory(
         states, np.full(8, 0.01), lambda q: 0.005, lambda a, b: True, limits, settings, None,
         in_support,

@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import recording_samples as samples
+from conftest import schema_section
 from recording_samples import CLI, FRAMES, N_FRAMES, frame_numbers, write_bag
 
 from tdcr_mdn.capture import playback
@@ -34,10 +35,10 @@ from tdcr_mdn.capture.raw import (
     write_captures_csv,
 )
 from tdcr_mdn.errors import TdcrError
-from tdcr_mdn.ingest.pointcloud import BoundingBox
 from tdcr_mdn.ingest.shard import IngestOptions, ingest_shard
 from tdcr_mdn.native import import_pyrealsense2
 
+WIDE_CROP = {"min": [-9.0] * 3, "max": [9.0] * 3}  # m: every point kept
 LATE_S = 1.2  # longer than the whole recording: real-time playback would keep only the last
 
 
@@ -229,7 +230,7 @@ def _shard(tmp_path: Path) -> tuple[pd.DataFrame, list[CameraRecord], IngestOpti
         }
     )
     cameras = [CameraRecord("c", "1", {0: "c.bag"}, np.eye(4))]
-    return captures, cameras, IngestOptions(BoundingBox(np.full(3, -9.0), np.full(3, 9.0)))
+    return captures, cameras, IngestOptions.from_config(schema_section("ingest", crop=WIDE_CROP))
 
 
 def test_ingestion_names_the_bag_for_a_truncated_or_lossy_read(tmp_path, monkeypatch):
@@ -304,7 +305,7 @@ def test_a_raw_directory_of_db3_recordings_is_ingested(sdk_db3, tmp_path):
     summary = validate_raw_directory(tmp_path)
     assert summary["captures"] == 2 and summary["bag_bytes"] == sdk_db3.stat().st_size
     cameras = read_cameras_yaml(tmp_path / "cameras.yaml")
-    options = IngestOptions(BoundingBox(np.full(3, -9.0), np.full(3, 9.0)))
+    options = IngestOptions.from_config(schema_section("ingest", crop=WIDE_CROP))
     points, stats = ingest_shard(
         tmp_path, read_captures_csv(tmp_path / "captures.csv"), cameras, 0, options
     )

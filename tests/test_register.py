@@ -12,11 +12,11 @@ from types import SimpleNamespace
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import schema_section
 from test_ingest import QUIET, _raw_captures, sphere, write_bag
 
 from tdcr_mdn.capture.camera import (
     CameraModel,
-    DepthNoise,
     VirtualCamera,
     look_at_transform,
     pose_error,
@@ -63,7 +63,8 @@ def robot_scene(paper_spec):
     shapes = [arc_shape(0.2, rng.uniform(0, 12), rng.uniform(0, 2 * np.pi)) for _ in range(12)]
     meshes = [robot_mesh(paper_spec, shape) for shape in shapes]
     # a D405's degradations, with a fifth of its depth noise: 12 captures then pin the fit
-    model = CameraModel(noise=DepthNoise(noise_per_m2=0.001))
+    noise = schema_section("simulation.camera_model.noise", noise_per_m2=0.001)
+    model = CameraModel.from_config(schema_section("simulation.camera_model", noise=noise))
     clouds = []
     for index, (true, written) in enumerate(zip(RIG, nominal, strict=True)):
         camera = VirtualCamera(model, true, surroundings(-0.04, 0.6, 0.02))
@@ -193,7 +194,7 @@ def test_registration_off_gives_the_nominal_transform_exactly(tmp_path):
         CameraRecord("cam_b", "2", {0: "cam_b.bag"}, tilted),
     ]
     captures = _raw_captures(2, 0).drop(columns="set")
-    off = RegistrationOptions(enabled=False)
+    off = RegistrationOptions.from_config(schema_section("ingest.register", enabled=False))
     # off reads no recording (there is none here) and keeps every pose bit for bit
     result = register_cameras(
         tmp_path, captures, cameras, off, REGISTRATION_CROP, TUBE, truth={"cam_b": RIG[1]}
@@ -233,7 +234,7 @@ def test_registration_without_a_tube_names_the_cameras_and_captures(tmp_path):
             tmp_path,
             captures,
             cameras,
-            RegistrationOptions(enabled=True),
+            RegistrationOptions.from_config(schema_section("ingest.register", enabled=True)),
             REGISTRATION_CROP,
             TUBE,
         )

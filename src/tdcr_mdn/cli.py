@@ -15,8 +15,6 @@ from collections.abc import Sequence
 from tdcr_mdn import cli_commands
 from tdcr_mdn.cli_commands import parse_cap, positive_number
 from tdcr_mdn.errors import TdcrError
-from tdcr_mdn.mdn.calibration import POINTS_PER_CONFIGURATION as CALIBRATION_POINTS
-from tdcr_mdn.mdn.calibration import SAMPLES as CALIBRATION_SAMPLES
 
 # Options whose value is a comma-separated list that may start with a minus sign: argparse
 # would take "-0.01,0.02" for an option, so such values are joined as "--opt=value" first.
@@ -195,14 +193,14 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--calibration-samples",
         type=_integer(100, 1_000_000, "a million"),
-        default=CALIBRATION_SAMPLES,
-        help="mixture samples per configuration for the calibration's density thresholds",
+        help="mixture samples per configuration for the calibration's density thresholds "
+        "(default: the schema's evaluation.calibration.samples)",
     )
     ev.add_argument(
         "--calibration-points",
         type=_integer(10, 1_000_000, "a million"),
-        default=CALIBRATION_POINTS,
-        help="measured points per configuration for the calibration",
+        help="measured points per configuration for the calibration "
+        "(default: the schema's evaluation.calibration.points_per_configuration)",
     )
     ev.add_argument("--seed", type=_integer(0, MAX_SEED), default=0, help="the calibration's draws")
     ev.set_defaults(handler=cli_commands.evaluate_command)
@@ -277,7 +275,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=100_000,
         help="Monte Carlo samples (0: none; default 1e5, at most 1e8)",
     )
-    cp.add_argument("--ball-radius", type=positive_number, default=6.0, help=argparse.SUPPRESS)
+    # the default is the schema's planning.ball_radius
+    cp.add_argument("--ball-radius", type=positive_number, help=argparse.SUPPRESS)
     cp.add_argument("--seed", type=_integer(0, MAX_SEED), default=0)
     cp.set_defaults(handler=cli_commands.collision_probability_command)
     return parser

@@ -88,8 +88,6 @@ def _check_model_out(out: str, dataset: str) -> None:
 
 
 def train_command(args: argparse.Namespace) -> int:
-    from dataclasses import fields
-
     from tdcr_mdn.mdn.data import load_split, robot_limits
     from tdcr_mdn.mdn.settings import TrainSettings
     from tdcr_mdn.mdn.train import train
@@ -97,8 +95,6 @@ def train_command(args: argparse.Namespace) -> int:
     from tdcr_mdn.schema import pipeline_config
 
     # the pipeline's defaults (the schema's train section), each flag given replacing its own
-    names = {f.name for f in fields(TrainSettings)} - {"components", "seed", "validation_seed"}
-    defaults = {k: v for k, v in pipeline_config(None)["train"].items() if k in names}
     overrides = {
         k: v
         for k, v in {
@@ -113,7 +109,9 @@ def train_command(args: argparse.Namespace) -> int:
         }.items()
         if v is not None
     }
-    settings = TrainSettings(components=args.components, seed=args.seed, **defaults | overrides)
+    settings = TrainSettings.from_config(
+        pipeline_config()["train"] | overrides, args.seed, args.components
+    )
     _check_model_out(args.out, args.dataset)  # before the training, which may take long
     data, metadata = load_split(args.dataset, "train")
     model = train(data, robot_limits(metadata), settings, threads=args.threads)
@@ -137,7 +135,15 @@ def evaluate_command(args: argparse.Namespace) -> int:
     from tdcr_mdn.mdn.data import load_split
     from tdcr_mdn.mdn.train import dataset_nll
     from tdcr_mdn.mdn.trained import check_tendons, load_model
+    from tdcr_mdn.schema import pipeline_config
 
+    # the calibration's settings not given are the schema's evaluation.calibration
+    section = pipeline_config()["evaluation"]["calibration"]
+    samples = args.calibration_samples
+    samples = section["samples"] if samples is None else samples
+    points_per_configuration = args.calibration_points
+    if points_per_configuration is None:
+        points_per_configuration = section["points_per_configuration"]
     model = load_model(args.model)
     data, metadata = load_split(args.dataset, args.split)
     check_tendons(model, metadata["n_tendons"], f"{args.dataset}/dataset.json")
@@ -146,8 +152,8 @@ def evaluate_command(args: argparse.Namespace) -> int:
         model,
         data,
         np.random.default_rng(args.seed),
-        args.calibration_samples,
-        args.calibration_points,
+        samples,
+        points_per_configuration,
     )
     print_json(
         {
@@ -171,8 +177,6 @@ def gmm_command(args: argparse.Namespace) -> int:
 
 
 def ik_command(args: argparse.Namespace) -> int:
-    from dataclasses import fields
-
     import numpy as np
 
     from tdcr_mdn.ik import IKSettings, LikelihoodIK, Support
@@ -182,17 +186,14 @@ def ik_command(args: argparse.Namespace) -> int:
 
     # the stage's settings and support: a pipeline config's (the schema's defaults fill the rest)
     config = pipeline_config(args.config)
-    names = {f.name for f in fields(IKSettings)} - {"seed"}
-    options = {k: v for k, v in config["ik"].items() if k in names}
-    if args.reference:
-        options["reference"] = True
+    section = config["ik"] | ({"reference": True} if args.reference else {})
     cap = config["simulation"]["grid"]["max_total_pull"]
     if args.max_total_pull is not None:
         cap = parse_cap(args.max_total_pull)
     points = read_cloud(args.points)
     model = load_model(args.model)
     support = Support(model.normalisation.limits, cap)
-    solver = LikelihoodIK(model, IKSettings(**options, seed=args.seed), support)
+    solver = LikelihoodIK(model, IKSettings.from_config(section, args.seed), support)
     solution = solver.solve(points, rng=np.random.default_rng(args.seed))
     print_json(solution.to_json())
     return 0
@@ -204,10 +205,14 @@ def collision_probability_command(args: argparse.Namespace) -> int:
     from tdcr_mdn.mdn.gmm import GaussianMixture
     from tdcr_mdn.planning.collision import monte_carlo_state, state_bound
     from tdcr_mdn.planning.environment import load_environment
+    from tdcr_mdn.schema import pipeline_config
 
+    radius = args.ball_radius
+    if radius is None:  # the planning stage's
+        radius = pipeline_config()["planning"]["ball_radius"]
     gmm = GaussianMixture.read_json(args.gmm)
     environment = load_environment(args.mesh, args.free_space, None, check_base=False)
-    bound, per_component = state_bound(gmm, environment, args.ball_radius)
+    bound, per_component = state_bound(gmm, environment, radius)
     answer = {"bound": bound, "per_component": per_component.tolist(), "monte_carlo": None}
     if args.samples > 0:
         rng = np.random.default_rng(args.seed)

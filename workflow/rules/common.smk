@@ -130,7 +130,7 @@ def _check_stage_settings():
     for name, settings in SWEEP.items():
         # the library's own bounds, at the sweep's largest K (a training step's memory)
         try:
-            TrainSettings(components=max(COMPONENTS), seed=config["seed"], **settings)
+            TrainSettings.from_config(settings, config["seed"], max(COMPONENTS))
         except TdcrError as error:
             raise TdcrError(f"train ({name}): {error}") from None
         _, held = validation_split(n_train, settings["validation_fraction"], config["seed"])

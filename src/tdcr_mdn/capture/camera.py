@@ -18,7 +18,8 @@ around the robot's projected bounding box are cast against the robot's mesh.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -34,29 +35,37 @@ ALBEDO = {"robot": (235, 232, 225), "table": (120, 110, 100), "mount": (60, 60, 
 
 @dataclass(frozen=True)
 class DepthNoise:
-    """The degradations of the module docstring; lengths in m."""
+    """The degradations of the module docstring; lengths in m (the config's
+    simulation.camera_model.noise, whose schema holds the defaults)."""
 
-    noise_per_m2: float = 0.005
-    min_range: float = 0.07
-    max_range: float = 0.5
-    grazing_angle_deg: float = 80.0
-    edge_jump: float = 0.01
-    edge_dropout: float = 0.5
-    dropout: float = 0.002
-    holes_per_frame: float = 2.0
-    hole_radius_px: tuple[float, float] = (1.0, 3.0)
+    noise_per_m2: float
+    min_range: float
+    max_range: float
+    grazing_angle_deg: float
+    edge_jump: float
+    edge_dropout: float
+    dropout: float
+    holes_per_frame: float
+    hole_radius_px: tuple[float, float]
 
 
 @dataclass(frozen=True)
 class CameraModel:
-    """Image size (pixels), horizontal field of view, frame rate and depth units (m)."""
+    """Image size (pixels), horizontal field of view, frame rate and depth units (m) (the
+    config's simulation.camera_model, whose schema holds the defaults: :meth:`from_config`)."""
 
-    width: int = 424
-    height: int = 240
-    hfov_deg: float = 87.0
-    fps: int = 30
-    depth_units: float = 0.0001
-    noise: DepthNoise = field(default_factory=DepthNoise)
+    width: int
+    height: int
+    hfov_deg: float
+    fps: int
+    depth_units: float
+    noise: DepthNoise
+
+    @classmethod
+    def from_config(cls, section: Mapping[str, Any]) -> CameraModel:
+        noise = {**section["noise"], "hole_radius_px": tuple(section["noise"]["hole_radius_px"])}
+        values = {k: v for k, v in section.items() if k != "noise"}
+        return cls(**values, noise=DepthNoise(**noise))
 
     @property
     def intrinsics(self) -> StreamIntrinsics:

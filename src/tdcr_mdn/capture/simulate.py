@@ -24,7 +24,6 @@ import pandas as pd
 from tdcr_mdn.capture.bag_writer import RealSenseBagWriter
 from tdcr_mdn.capture.camera import (
     CameraModel,
-    DepthNoise,
     VirtualCamera,
     check_rigid,
     coverage,
@@ -46,14 +45,6 @@ class CameraPlacement:
     name: str
     serial: str
     camera_to_robot: np.ndarray
-
-
-def camera_model_from_config(section: Mapping[str, Any]) -> CameraModel:
-    noise = dict(section.get("noise", {}))
-    if "hole_radius_px" in noise:
-        noise["hole_radius_px"] = tuple(noise["hole_radius_px"])
-    values = {k: v for k, v in section.items() if k != "noise"}
-    return CameraModel(**values, noise=DepthNoise(**noise))
 
 
 def camera_placements(cameras: list[Mapping[str, Any]]) -> list[CameraPlacement]:
@@ -227,7 +218,7 @@ class SimulationSettings:
     max_total_pull: float | None  # m; the grid's and the off-grid set's support
     offgrid_count: int
     offgrid_min_grid_distance: float  # grid steps
-    calibration_error: CalibrationError = CalibrationError(0.0, 0.0)
+    calibration_error: CalibrationError
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any], rod: CosseratRod) -> SimulationSettings:
@@ -249,7 +240,7 @@ class SimulationSettings:
                 f"simulation.shards: {section['shards']} is more than the "
                 f"{len(grid)} configurations of the grid"
             )
-        model = camera_model_from_config(section["camera_model"])
+        model = CameraModel.from_config(section["camera_model"])
         if model.noise.max_range / model.depth_units > DEPTH_MAX:
             raise TdcrError(
                 f"simulation.camera_model.depth_units: {model.depth_units} m per unit puts "

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import copy
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -47,19 +47,26 @@ class IKSettings:
     distance; reach_weight: the exponent g of the objective's point weights (|x_p| / mean
     |x|)^g, |x_p| the point's distance from the robot's base (m; 0: the plain mean NLL of Eq.
     11); reference: torch's autograd through the network instead of the compiled pass (the
-    same answers up to rounding, about 5 times slower)."""
+    same answers up to rounding, about 5 times slower). The config's ``ik`` section holds
+    them with their defaults (:meth:`from_config`)."""
 
-    points: int = 500
-    coarse_candidates: int = 256
-    coarse_points: int = 100
-    sweep_starts: int = 1
-    random_starts: int = 1
-    max_iterations: int = 100
-    tolerance: float = 1e-6
-    chamfer_samples: int = 2000
-    reach_weight: float = 0.0
-    seed: int = 0
-    reference: bool = False
+    points: int
+    coarse_candidates: int
+    coarse_points: int
+    sweep_starts: int
+    random_starts: int
+    max_iterations: int
+    tolerance: float
+    chamfer_samples: int
+    reach_weight: float
+    seed: int
+    reference: bool
+
+    @classmethod
+    def from_config(cls, section: dict[str, Any], seed: int) -> IKSettings:
+        """The solver's settings of the config's ``ik`` section (its stage's keys left out)."""
+        names = {f.name for f in fields(cls)} - {"seed"}
+        return cls(**{k: v for k, v in section.items() if k in names}, seed=seed)
 
     def __post_init__(self):
         if self.reach_weight < 0:
@@ -100,11 +107,11 @@ class LikelihoodIK:
     def __init__(
         self,
         model: TrainedModel,
-        settings: IKSettings | None = None,
+        settings: IKSettings,
         support: Support | None = None,
     ):
         self.model = model
-        self.settings = settings or IKSettings()
+        self.settings = settings
         self.network = copy.deepcopy(model.network).double().eval()
         for parameter in self.network.parameters():
             parameter.requires_grad_(False)

@@ -42,7 +42,7 @@ class IKStageSettings:
         cls, section: dict[str, Any], seed: int, max_total_pull: float | None
     ) -> IKStageSettings:
         stage = {"cases", "fig9_samples", "timing_cases", "nearest_points", "nearest_shortlist"}
-        solver = IKSettings(**{k: v for k, v in section.items() if k not in stage}, seed=seed)
+        solver = IKSettings.from_config(section, seed)
         return cls(solver, **{k: section[k] for k in sorted(stage)}, max_total_pull=max_total_pull)
 
 

@@ -48,12 +48,12 @@ CHAIN_LENGTH_FACTOR = 1.25  # a tube's chain is followed up to 1.25 backbone len
 
 @dataclass(frozen=True)
 class RegistrationOptions:
-    """``ingest.register`` of the config (see the schema)."""
+    """``ingest.register`` of the config (see the schema, which holds the defaults)."""
 
-    enabled: bool = False
-    captures: int = 96
-    voxel_size: float = 0.001
-    max_correspondence_distance: float = 0.001
+    enabled: bool
+    captures: int
+    voxel_size: float
+    max_correspondence_distance: float
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any]) -> RegistrationOptions:

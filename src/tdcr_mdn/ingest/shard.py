@@ -28,12 +28,15 @@ TIME_TOLERANCE_S = 1e-6  # bag times are whole nanoseconds; windows are written 
 
 @dataclass(frozen=True)
 class IngestOptions:
-    """Crop box (robot frame), and the optional clean-up of each capture's cloud."""
+    """Crop box (robot frame), and the optional clean-up of each capture's cloud: statistical
+    outlier removal over ``outlier_neighbours`` (None: off) at ``outlier_std_ratio``, voxel
+    downsampling at ``voxel_size``, m (None: off). The config's ``ingest`` section holds them
+    with their defaults (:meth:`from_config`)."""
 
     crop: BoundingBox
-    outlier_neighbours: int | None = None
-    outlier_std_ratio: float = 2.0
-    voxel_size: float | None = None
+    outlier_neighbours: int | None
+    outlier_std_ratio: float
+    voxel_size: float | None
 
     @classmethod
     def from_config(cls, section: dict[str, Any]) -> IngestOptions:

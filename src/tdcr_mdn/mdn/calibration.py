@@ -16,15 +16,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-if TYPE_CHECKING:  # the CLI reads the defaults below without importing torch
+if TYPE_CHECKING:
     from tdcr_mdn.mdn.data import ConfigurationPoints
     from tdcr_mdn.mdn.trained import TrainedModel
 
 LEVELS = tuple(round(0.1 * i, 1) for i in range(1, 10))
-# defaults of the calibration rule's settings (config evaluation.calibration in the schema has
-# the same values; a test keeps them equal)
-SAMPLES = 4000  # mixture samples per configuration: coverage error about 0.008 at alpha = 0.5
-POINTS_PER_CONFIGURATION = 2000  # measured points per configuration (drawn from its cloud)
 BATCH = 32  # configurations per network call
 
 
@@ -32,12 +28,14 @@ def hdr_coverage(
     model: TrainedModel,
     data: ConfigurationPoints,
     rng: np.random.Generator,
-    samples: int = SAMPLES,
-    points_per_configuration: int = POINTS_PER_CONFIGURATION,
+    samples: int,
+    points_per_configuration: int,
     levels: tuple[float, ...] = LEVELS,
 ) -> dict[str, Any]:
     """(C, L) fraction of each configuration's points inside the mixture's HDR at each level,
-    as ``observed_per_configuration``, with ``levels`` and ``config_ids``."""
+    as ``observed_per_configuration``, with ``levels`` and ``config_ids``: ``samples`` mixture
+    samples per configuration set each threshold, against ``points_per_configuration``
+    measured points drawn from its cloud (the config's evaluation.calibration)."""
     levels_array = np.asarray(levels, dtype=float)
     observed = np.empty((len(data), len(levels_array)))
     for first in range(0, len(data), BATCH):
@@ -80,8 +78,8 @@ def calibration(
     model: TrainedModel,
     data: ConfigurationPoints,
     rng: np.random.Generator,
-    samples: int = SAMPLES,
-    points_per_configuration: int = POINTS_PER_CONFIGURATION,
+    samples: int,
+    points_per_configuration: int,
 ) -> dict[str, Any]:
     """:func:`calibration_summary` of :func:`hdr_coverage`, with the sampling settings."""
     summary = calibration_summary(hdr_coverage(model, data, rng, samples, points_per_configuration))

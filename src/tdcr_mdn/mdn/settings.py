@@ -3,7 +3,7 @@ their bounds."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -31,29 +31,37 @@ MAX_STEP_ELEMENTS = 2**23
 
 @dataclass(frozen=True)
 class TrainSettings:
-    """Hyperparameters (the config's ``train`` section; each may be swept)."""
+    """Hyperparameters (the config's ``train`` section; each may be swept). The schema holds
+    their defaults; only ``validation_seed`` (not a config key) has one here."""
 
-    components: int = 5
-    hidden: int = 128
-    depth: int = 3
-    learning_rate: float = 3e-3
-    points_per_configuration: int = 256
-    batch_configurations: int = 32
-    epochs: int = 200
-    patience: int = 25
-    validation_fraction: float = 0.1
-    learning_rate_schedule: str = "cosine"
-    seed: int = 0  # the network's initialisation and the minibatches
+    components: int
+    hidden: int
+    depth: int
+    learning_rate: float
+    points_per_configuration: int
+    batch_configurations: int
+    epochs: int
+    patience: int
+    validation_fraction: float
+    learning_rate_schedule: str
+    seed: int  # the network's initialisation and the minibatches
     validation_seed: int | None = None  # the validation split (None: the same as seed)
 
     @classmethod
     def from_config(
-        cls, section: dict[str, Any], seed: int, components: int, validation_seed: int
+        cls,
+        section: dict[str, Any],
+        seed: int,
+        components: int,
+        validation_seed: int | None = None,
     ) -> TrainSettings:
         """One model of the sweep: ``section`` one combination's settings
-        (:func:`tdcr_mdn.mdn.sweep.expand_sweep`), K = ``components``, ``seed`` the model's,
-        ``validation_seed`` the validation split's (the same for every seed)."""
-        return cls(components=components, seed=seed, validation_seed=validation_seed, **section)
+        (:func:`tdcr_mdn.mdn.sweep.expand_sweep`) or a whole ``train`` section that sweeps
+        nothing but K (its other keys left out), K = ``components``, ``seed`` the model's,
+        ``validation_seed`` the validation split's (the same for every seed; None: ``seed``)."""
+        names = {f.name for f in fields(cls)} - {"components", "seed", "validation_seed"}
+        chosen = {k: v for k, v in section.items() if k in names}
+        return cls(components=components, seed=seed, validation_seed=validation_seed, **chosen)
 
     @property
     def split_seed(self) -> int:

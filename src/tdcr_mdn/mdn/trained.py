@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -163,9 +163,15 @@ def load_model(folder: str | Path) -> TrainedModel:
     unknown = sorted(set(meta["settings"]) - set(TrainSettings.__dataclass_fields__))
     if unknown:
         raise TdcrError(f"{source}: settings: unknown keys {', '.join(unknown)}")
+    # folders written before the schedule was a setting were trained at a constant step
+    stored = {"learning_rate_schedule": "constant", **meta["settings"]}
+    missing = [
+        f.name for f in fields(TrainSettings) if f.name not in stored and f.default is MISSING
+    ]
+    if missing:
+        raise TdcrError(f"{source}: settings: missing keys {', '.join(missing)}")
     try:
-        # folders written before the schedule was a setting were trained at a constant step
-        settings = TrainSettings(**{"learning_rate_schedule": "constant", **meta["settings"]})
+        settings = TrainSettings(**stored)
     except TdcrError as error:
         raise TdcrError(f"{source}: settings.{error}") from None
     if meta.get("components", settings.components) != settings.components:

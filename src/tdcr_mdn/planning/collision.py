@@ -33,7 +33,6 @@ from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.mdn.gmm import GaussianMixture
 from tdcr_mdn.planning.environment import Environment
 
-DEFAULT_RADIUS = 6.0
 # Monte Carlo draws this many points at a time (about 200 bytes each while tested), and at most
 # MAX_MONTE_CARLO_SAMPLES in all: its 95% interval is then +-1e-4 wide at worst, and the ray
 # casting takes minutes (1.1 s per million points on a 2-core machine, a small mesh).
@@ -140,7 +139,7 @@ def _component_bound(vertices, triangles, mean, ubar, radius):
 
 
 def component_bounds(
-    gmm: GaussianMixture, environment: Environment, radius: float = DEFAULT_RADIUS
+    gmm: GaussianMixture, environment: Environment, radius: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per component: the bound on leaving free space (capped at 1; 1 where the mean is not in
     free space) and the number of half-space constraints."""
@@ -161,7 +160,7 @@ def component_bounds(
 
 
 def state_bound(
-    gmm: GaussianMixture, environment: Environment, radius: float = DEFAULT_RADIUS
+    gmm: GaussianMixture, environment: Environment, radius: float
 ) -> tuple[float, np.ndarray]:
     """Eq. 9: the bound on p(x not in free space) for one state, and the per-component terms
     w_i * bound_i."""

@@ -23,8 +23,7 @@ def environment_from_config(section: dict[str, Any], mesh: str | None = None) ->
     mesh = mesh or env["mesh"]
     if mesh:
         return load_environment(mesh, env["free_space"], env["base_pose"])
-    cavity = {k: tuple(v) if isinstance(v, list) else v for k, v in env["cavity"].items()}
-    return chest_cavity(CavitySettings(**cavity, base_pose=env["base_pose"]))
+    return chest_cavity(CavitySettings.from_config(env["cavity"], env["base_pose"]))
 
 
 def check_endpoints(

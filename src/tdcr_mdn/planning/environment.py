@@ -184,18 +184,29 @@ class CavitySettings:
     opposite it the chest wall, with rib ridges of height ``rib_height`` every ``rib_spacing``
     along z; the seed jitters the lung's direction and the ribs' phase. ``subdivisions`` of the
     icosphere it is built from (20 * 4^n triangles); ``base_pose``: the robot's base in the
-    cavity's own frame (``{position, rotation_deg}``)."""
+    cavity's own frame (``{position, rotation_deg}``; None: the identity, as the schema's
+    default, so the one default here). The config's ``planning.environment.cavity`` holds
+    the rest with their defaults (:meth:`from_config`)."""
 
-    semi_axes: tuple[float, float, float] = (0.14, 0.14, 0.17)
-    centre: tuple[float, float, float] = (0.0, 0.0, 0.08)
-    lung_direction: tuple[float, float, float] = (0.0, -1.0, 0.6)
-    lung_bulge: float = 0.09
-    lung_width: float = 0.4
-    rib_height: float = 0.012
-    rib_spacing: float = 0.03
-    subdivisions: int = 4
-    seed: int = 0
+    semi_axes: tuple[float, float, float]
+    centre: tuple[float, float, float]
+    lung_direction: tuple[float, float, float]
+    lung_bulge: float
+    lung_width: float
+    rib_height: float
+    rib_spacing: float
+    subdivisions: int
+    seed: int
     base_pose: dict[str, Any] | None = None
+
+    @classmethod
+    def from_config(
+        cls, section: dict[str, Any], base_pose: dict[str, Any] | None = None
+    ) -> CavitySettings:
+        """The cavity of the config's ``planning.environment.cavity`` section (lists as
+        tuples)."""
+        values = {k: tuple(v) if isinstance(v, list) else v for k, v in section.items()}
+        return cls(**values, base_pose=base_pose)
 
 
 def chest_cavity(settings: CavitySettings) -> Environment:

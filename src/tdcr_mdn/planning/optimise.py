@@ -29,13 +29,20 @@ SUPPORT_DRAWS = 20  # candidate boxes drawn at most per iteration to fill it ins
 @dataclass(frozen=True)
 class OptimisationSettings:
     """iterations and candidates per iteration; neighbourhood: half-width (m per tendon) of
-    the box candidates are drawn from; xi: the margin of improvement in PI (log-bound units)."""
+    the box candidates are drawn from; xi: the margin of improvement in PI (log-bound units).
+    The config's ``planning.optimisation`` section holds them with their defaults."""
 
-    iterations: int = 50
-    candidates: int = 64
-    neighbourhood: float = 0.006
-    xi: float = 0.01
-    seed: int = 0
+    iterations: int
+    candidates: int
+    neighbourhood: float
+    xi: float
+    seed: int
+
+    @classmethod
+    def from_config(cls, section: dict[str, Any], seed: int) -> OptimisationSettings:
+        """The config's ``planning.optimisation`` section, drawing its candidates from
+        ``seed``."""
+        return cls(**section, seed=seed)
 
 
 def _candidates(

@@ -8,7 +8,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -17,7 +17,6 @@ from tdcr_mdn.mdn.fast import FastGMM
 from tdcr_mdn.mdn.gmm import GaussianMixture
 from tdcr_mdn.mdn.trained import TrainedModel
 from tdcr_mdn.planning.collision import (
-    DEFAULT_RADIUS,
     MonteCarlo,
     monte_carlo_trajectory,
     state_bound,
@@ -35,21 +34,44 @@ class PlanningSettings:
     summed positive displacement, m (None: none), for the roadmap and the candidates;
     ball_radius: whitened radius of the bound's construction; Monte Carlo samples per state
     and confidence; robot_trials: runs of the stochastic robot per trajectory (the script
-    runs them where the raw data are simulated)."""
+    runs them where the raw data are simulated). The config's ``planning`` section holds them
+    with their defaults (:meth:`from_config`)."""
 
     start: tuple[float, ...]
     goal: tuple[float, ...]
-    nodes: int = 400
-    neighbours: int = 10
-    resolution: float = 0.002
-    states: int = 30
-    max_total_pull: float | None = 0.075
-    robot_trials: int = 500
-    ball_radius: float = DEFAULT_RADIUS
-    samples_per_state: int = 20_000
-    confidence: float = 0.95
-    optimisation: OptimisationSettings = field(default_factory=OptimisationSettings)
-    seed: int = 0
+    nodes: int
+    neighbours: int
+    resolution: float
+    states: int
+    max_total_pull: float | None
+    robot_trials: int
+    ball_radius: float
+    samples_per_state: int
+    confidence: float
+    optimisation: OptimisationSettings
+    seed: int
+
+    @classmethod
+    def from_config(
+        cls, section: dict[str, Any], seed: int, max_total_pull: float | None
+    ) -> PlanningSettings:
+        """The planner's settings of the config's ``planning`` section, with the support's
+        cap ``max_total_pull``, m (the collection's simulation.grid.max_total_pull)."""
+        return cls(
+            start=tuple(section["start"]),
+            goal=tuple(section["goal"]),
+            nodes=section["prm"]["nodes"],
+            neighbours=section["prm"]["neighbours"],
+            resolution=section["prm"]["resolution"],
+            states=section["states"],
+            max_total_pull=max_total_pull,
+            robot_trials=section["robot_trials"],
+            ball_radius=section["ball_radius"],
+            samples_per_state=section["monte_carlo"]["samples_per_state"],
+            confidence=section["monte_carlo"]["confidence"],
+            optimisation=OptimisationSettings.from_config(section["optimisation"], seed),
+            seed=seed,
+        )
 
 
 class StateBound:
@@ -200,21 +222,7 @@ class PlanningStageSettings:
     def from_config(
         cls, section: dict[str, Any], seed: int, max_total_pull: float | None
     ) -> PlanningStageSettings:
-        planner = PlanningSettings(
-            start=tuple(section["start"]),
-            goal=tuple(section["goal"]),
-            nodes=section["prm"]["nodes"],
-            neighbours=section["prm"]["neighbours"],
-            resolution=section["prm"]["resolution"],
-            states=section["states"],
-            max_total_pull=max_total_pull,
-            robot_trials=section["robot_trials"],
-            ball_radius=section["ball_radius"],
-            samples_per_state=section["monte_carlo"]["samples_per_state"],
-            confidence=section["monte_carlo"]["confidence"],
-            optimisation=OptimisationSettings(**section["optimisation"], seed=seed),
-            seed=seed,
-        )
+        planner = PlanningSettings.from_config(section, seed, max_total_pull)
         return cls(planner, section["fig6_samples"])
 
 
