@@ -108,7 +108,10 @@ def robot_trials(planning: str, trials: int) -> int:
     environment = chest_cavity(
         CavitySettings.from_config(config["planning"]["environment"]["cavity"])
     )
-    out = robot_collision(rod, effects, environment, trajectories, trials, 0, workers=workers)
+    confidence = config["planning"]["monte_carlo"]["confidence"]
+    out = robot_collision(
+        rod, effects, environment, trajectories, trials, 0, confidence, workers=workers
+    )
     seconds = time.perf_counter() - began
     summary = {
         "planning": planning,

@@ -385,7 +385,10 @@ def test_the_evaluation_reports_every_method_and_its_figures(tmp_path):
     )
     support = Support(limits, max_total_pull=0.05)
     nearest = NearestTraining(train, 50, 32, 0)
-    rows = evaluate_ik(model, test, train, settings, robot, truth, support=support, nearest=nearest)
+    baseline = {k: schema_section("ik")[k] for k in ("nearest_points", "nearest_shortlist")}
+    rows = evaluate_ik(
+        model, test, train, settings, robot, truth, **baseline, support=support, nearest=nearest
+    )
     # a dataset without an off-grid split: the test split alone, at the top and under splits
     alone = summarise_splits(rows)
     assert (
@@ -399,6 +402,7 @@ def test_the_evaluation_reports_every_method_and_its_figures(tmp_path):
         settings,
         robot,
         truth,
+        **baseline,
         support=support,
         split="offgrid",
         nearest=nearest,

@@ -30,6 +30,10 @@ from tdcr_mdn.mdn.trained import TrainedModel, load_model, save_model
 from tdcr_mdn.schema import load_schema, validate
 
 LIMITS = [[-0.01, 0.04], [-0.01, 0.04]]
+# the schema's mode-collapse rule: the weight threshold and the duplicates' overlap
+COLLAPSE_RULE = tuple(
+    schema_section("train")[k] for k in ("collapse_threshold", "duplicate_overlap")
+)
 
 
 def test_the_loss_is_the_mixture_log_density_of_torch_distributions():
@@ -369,18 +373,22 @@ def _fixed_model(means_bias: list[float], logits_bias: list[float]):
 def test_collapse_is_a_light_or_a_duplicated_component():
     configurations = np.random.default_rng(0).uniform(-0.01, 0.04, (20, 2))
     apart = [0.0, 0, 0, 3, 0, 0, 0, 3, 0]
-    light = weight_statistics(_fixed_model(apart, [0.0, 0.0, -12.0]), configurations, 0.01)
+    light = weight_statistics(
+        _fixed_model(apart, [0.0, 0.0, -12.0]), configurations, *COLLAPSE_RULE
+    )
     assert light["collapsed"] == 1 and light["collapsed_components"] == [2]
     assert light["low_weight_components"] == [2] and light["duplicate_pairs"] == []
     assert light["weight_mean"][2] < 1e-4
     # components 0 and 1 are one Gaussian whose weight is split: the model needed one fewer
     twins = weight_statistics(
-        _fixed_model([0.0, 0, 0, 0.1, 0, 0, 0, 3, 0], [0.0, 0.0, 0.0]), configurations, 0.01
+        _fixed_model([0.0, 0, 0, 0.1, 0, 0, 0, 3, 0], [0.0, 0.0, 0.0]),
+        configurations,
+        *COLLAPSE_RULE,
     )
     assert twins["duplicate_pairs"] == [[0, 1]] and twins["collapsed_components"] == [1]
     assert twins["low_weight_components"] == [] and twins["max_overlap"] > 0.99
     # a component heavy at a few configurations only is not collapsed if its mean is above
-    clean = weight_statistics(_fixed_model(apart, [0.0, 0.0, 0.0]), configurations, 0.01)
+    clean = weight_statistics(_fixed_model(apart, [0.0, 0.0, 0.0]), configurations, *COLLAPSE_RULE)
     assert clean["collapsed"] == 0 and clean["max_overlap"] < 0.5
 
 
@@ -446,9 +454,11 @@ def test_the_choice_rejects_collapsed_and_duplicated_models():
     nll = {3: [-8.30, -8.30], 4: [-8.46, -8.47], 5: [-8.50, -8.50], 6: [-8.60, -8.61]}
     apart = [0.0, 0, 0, 3, 0, 0, 0, 3, 0]
     configurations = np.random.default_rng(1).uniform(-0.01, 0.04, (10, 2))
-    light = weight_statistics(_fixed_model(apart, [0.0, 0.0, -12.0]), configurations, 0.01)
+    light = weight_statistics(
+        _fixed_model(apart, [0.0, 0.0, -12.0]), configurations, *COLLAPSE_RULE
+    )
     twins = weight_statistics(
-        _fixed_model([0.0, 0, 0, 0, 0, 0, 0, 3, 0], [0.0, 0.0, 0.0]), configurations, 0.01
+        _fixed_model([0.0, 0, 0, 0, 0, 0, 0, 3, 0], [0.0, 0.0, 0.0]), configurations, *COLLAPSE_RULE
     )
     # K = 6 is the best but collapsed in one seed; K = 4 has a duplicated component
     results = _sweep(nll, {(6, 0): light, (4, 1): twins})

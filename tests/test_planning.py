@@ -48,6 +48,7 @@ from tdcr_mdn.planning.stage import PlanningSettings, plan
 from tdcr_mdn.robot.stochastic import RobotEffects
 
 BALL_RADIUS = schema_section("planning")["ball_radius"]  # 6 (whitened)
+CONFIDENCE = schema_section("planning.monte_carlo")["confidence"]  # of the intervals
 TAIL = 1.1e-7  # P(chi2_3 > 36): what leaving the radius-6 ball adds to every bound
 
 
@@ -384,7 +385,9 @@ def body_extent(shapes: TrialShapes, body: Body, n: np.ndarray) -> np.ndarray:
 
 def test_the_robot_in_a_box_it_cannot_touch_never_collides(paper_rod):
     room = box([-0.15, -0.15, -0.05], [0.15, 0.15, 0.3], "inside")
-    out = robot_collision(paper_rod, robot_effects(paper_rod), room, {"bent": BENT}, 5, seed=0)
+    out = robot_collision(
+        paper_rod, robot_effects(paper_rod), room, {"bent": BENT}, 5, 0, CONFIDENCE
+    )
     assert out["bent"]["rate"] == 0.0 and out["bent"]["per_state"] == [0.0, 0.0]
     assert out["bent"]["low"] == 0.0 and 0.4 < out["bent"]["high"] < 0.6  # 1 - 0.025^(1/5)
     assert {"trials", "rate", "low", "high", "per_state"} <= set(out["bent"])
@@ -393,7 +396,9 @@ def test_the_robot_in_a_box_it_cannot_touch_never_collides(paper_rod):
 
 def test_a_wall_through_the_straight_robot_is_always_hit(paper_rod):
     slab = box([-0.1, -0.1, 0.1], [0.1, 0.1, 0.11], "outside")
-    out = robot_collision(paper_rod, robot_effects(paper_rod), slab, {"bent": BENT}, 4, seed=0)
+    out = robot_collision(
+        paper_rod, robot_effects(paper_rod), slab, {"bent": BENT}, 4, 0, CONFIDENCE
+    )
     assert out["bent"]["rate"] == 1.0 and out["bent"]["per_state"] == [1.0, 1.0]
     assert out["bent"]["high"] == 1.0
 
@@ -423,11 +428,15 @@ def test_a_wall_the_spread_reaches_part_of_the_time(paper_rod):
     tube = tube_collides(environment, shapes.positions[:, 1], body.tube_radius)
     assert not tube.any()
     rates = [
-        robot_collision(paper_rod, effects, environment, {"bent": BENT}, 24, seed)["bent"]["rate"]
+        robot_collision(paper_rod, effects, environment, {"bent": BENT}, 24, seed, CONFIDENCE)[
+            "bent"
+        ]["rate"]
         for seed in (1, 2, 3)
     ]
     assert all(0.1 < r < 0.9 for r in rates), rates
-    again = robot_collision(paper_rod, effects, environment, {"bent": BENT}, 24, 1)["bent"]
+    again = robot_collision(paper_rod, effects, environment, {"bent": BENT}, 24, 1, CONFIDENCE)[
+        "bent"
+    ]
     assert again["rate"] == rates[0]  # seeded
 
 

@@ -106,8 +106,9 @@ def evaluate_ik(
     settings: IKSettings,
     robot: SimulatedRobot | None = None,
     truth: dict[int, SimulatedTruth] | None = None,
-    nearest_points: int = 256,
-    nearest_shortlist: int = 32,
+    *,
+    nearest_points: int,
+    nearest_shortlist: int,
     workers: int = 1,
     progress: Callable[[str], None] | None = None,
     support: Support | None = None,
@@ -121,8 +122,10 @@ def evaluate_ik(
     itself ("true_*"; its geometric errors are the floor set by the robot's randomness) and,
     given the simulator, of the end-effector-only IK ("tip_ik_*"). Displacement errors are
     Euclidean norms over the tendons, in mm; ``*_boundary`` names the part of the support's
-    boundary a configuration sits on ("" inside). ``workers`` > 1 spreads the cases over
-    forked processes; ``nearest``: a baseline built before (one for every split)."""
+    boundary a configuration sits on ("" inside). The nearest-training baseline compares
+    ``nearest_points`` of each cloud with the training clouds, ``nearest_shortlist`` of them
+    exactly (the config's ik section); ``nearest``: one built before (one for every split).
+    ``workers`` > 1 spreads the cases over forked processes."""
     global _SHARED
     say = progress or (lambda message: None)
     evaluation = _Evaluation(
@@ -232,8 +235,8 @@ def compare_solve_times(
     model: TrainedModel,
     data: ConfigurationPoints,
     settings: IKSettings,
-    support: Support | None = None,
-    cases: int = 32,
+    support: Support | None,
+    cases: int,
 ) -> dict[str, Any]:
     """The compiled path and torch's reference timed on the same cases, in this process: the
     first ``cases`` configurations of ``data``, each solved by both in turn from the same

@@ -207,9 +207,6 @@ def train(
     return model
 
 
-DUPLICATE_OVERLAP = 0.95  # Bhattacharyya coefficient of two components that are one
-
-
 def bhattacharyya_coefficient(
     means: np.ndarray, covariances: np.ndarray, i: int, j: int
 ) -> np.ndarray:
@@ -231,7 +228,7 @@ def weight_statistics(
     model: TrainedModel,
     displacements: np.ndarray,
     threshold: float,
-    duplicate_overlap: float = DUPLICATE_OVERLAP,
+    duplicate_overlap: float,
 ) -> dict[str, Any]:
     """Mode collapse (Sec. 4) at the given configurations (the validation set's). Component k
     is collapsed when it carries almost no mass, its weight averaged over the configurations

@@ -229,7 +229,7 @@ def monte_carlo_trajectory(
     environment: Environment,
     samples_per_state: int,
     rng: np.random.Generator,
-    confidence: float = 0.95,
+    confidence: float,
 ) -> tuple[MonteCarlo, list[MonteCarlo]]:
     """1 - prod(1 - p_s) from per-state estimates; the interval combines per-state
     Clopper-Pearson intervals at level alpha / N (Bonferroni), so it covers with probability

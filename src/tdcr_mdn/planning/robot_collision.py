@@ -52,7 +52,7 @@ def robot_collision(
     trajectories: dict[str, np.ndarray],
     trials: int,
     seed: int,
-    confidence: float = 0.95,
+    confidence: float,
     tolerance: float = TOLERANCE_M,
     progress: Callable[[str], None] | None = None,
     workers: int = 1,
