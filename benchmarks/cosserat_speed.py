@@ -19,16 +19,22 @@ from pathlib import Path
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+from tdcr_mdn.schema import pipeline_config  # noqa: E402
 from tdcr_mdn.timing import benchmark_cosserat, format_cosserat_benchmark  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--robot", default="config/robot.yaml")
-    parser.add_argument("--samples", type=int, default=10_000)
-    parser.add_argument("--warmup", type=int, default=200)
-    parser.add_argument("--path-step", type=float, default=0.0005, help="m per tendon")
-    parser.add_argument("--seed", type=int, default=0)
+    # each default is the schema's (benchmarks.cosserat, and the config's seed)
+    defaults = pipeline_config()
+    settings = defaults["benchmarks"]["cosserat"]
+    parser.add_argument("--samples", type=int, default=settings["samples"])
+    parser.add_argument("--warmup", type=int, default=settings["warmup"])
+    parser.add_argument(
+        "--path-step", type=float, default=settings["path_step"], help="m per tendon"
+    )
+    parser.add_argument("--seed", type=int, default=defaults["seed"])
     parser.add_argument("--out", type=Path, help="write the JSON report here")
     args = parser.parse_args(argv)
     report = benchmark_cosserat(args.robot, args.samples, args.warmup, args.path_step, args.seed)

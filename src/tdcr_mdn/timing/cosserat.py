@@ -19,9 +19,10 @@ COSSERAT_TARGETS_MS = {"tension": 0.066, "displacement_warm": 1.0, "displacement
 
 
 def benchmark_cosserat(
-    robot: str, samples: int = 10_000, warmup: int = 200, path_step: float = 0.0005, seed: int = 0
+    robot: str, samples: int, warmup: int, path_step: float, seed: int
 ) -> dict[str, Any]:
-    """Per-call times of the Cosserat rod model on one core, against COSSERAT_TARGETS_MS.
+    """Per-call times of the Cosserat rod model on one core, against COSSERAT_TARGETS_MS:
+    ``samples`` timed solves of each kind after ``warmup`` (the config's benchmarks.cosserat).
 
     tension: random tensions in [0, max_tension]; displacement_cold: random displacements
     inside the limits, each solved from scratch; displacement_warm: a path of configurations at
