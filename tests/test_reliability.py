@@ -31,7 +31,8 @@ from mlflow.tracking import MlflowClient
 from tdcr_mdn import workflow
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.tracking import Tracker, job_identity
-from tdcr_mdn.workflow import Interrupted
+from tdcr_mdn.workflow import Interrupted, processes
+from tdcr_mdn.workflow import job as job_module
 
 PYTHON = sys.executable
 SNAKEMAKE = str(Path(PYTHON).with_name("snakemake"))
@@ -403,7 +404,7 @@ def test_a_job_ends_and_its_run_is_killed_when_its_snakemake_is_killed(tmp_path)
     log = tmp_path / "job.log"
     snakemake = fake_snakemake(tmp_path, str(job_script), uri, parent, str(log))
     wait_for(Path(f"{log}.ready"))
-    [job] = workflow._descendants(snakemake.pid)
+    [job] = processes._descendants(snakemake.pid)
     snakemake.kill()
     snakemake.wait()
     assert gone_within(job, ORPHAN_SECONDS), "the job outlived its snakemake"
@@ -591,7 +592,7 @@ def test_sigterm_to_a_job_is_an_interrupt_in_its_log(tmp_path):
 
 def test_the_job_name_carries_its_wildcards():
     job = SimpleNamespace(rule="train_model", wildcards={"combo": "default", "k": "3"})
-    assert workflow._job_name(job) == "train_model (combo=default, k=3)"
+    assert job_module._job_name(job) == "train_model (combo=default, k=3)"
     assert workflow.os_error_line(OSError(errno.ENOSPC, "No space left on device")) == (
         "No space left on device"
     )

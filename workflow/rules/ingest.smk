@@ -26,7 +26,7 @@ rule register_cameras:
         mem_mb=4000,
         runtime=30,
     params:
-        ingest=config["ingest"],
+        settings=config["ingest"],
     script:
         "../../scripts/register_cameras.py"
 

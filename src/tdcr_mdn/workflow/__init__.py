@@ -24,7 +24,7 @@ from tdcr_mdn.workflow.hooks import (
     on_success,
     parent_run,
 )
-from tdcr_mdn.workflow.job import StageJob, _job_name, job_log, os_error_line
+from tdcr_mdn.workflow.job import StageJob, job_log, os_error_line
 from tdcr_mdn.workflow.launch import (
     hold_folder,
     launch,
@@ -37,7 +37,6 @@ from tdcr_mdn.workflow.processes import (
     GRACE_SECONDS,
     WATCH_SECONDS,
     Interrupted,
-    _descendants,
     interrupts_raise,
     job_processes_in,
     process_start,
@@ -52,8 +51,6 @@ __all__ = [
     "WATCH_SECONDS",
     "Interrupted",
     "StageJob",
-    "_descendants",
-    "_job_name",
     "check_tracking",
     "hold_folder",
     "interrupts_raise",
