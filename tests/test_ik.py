@@ -389,6 +389,23 @@ def test_the_evaluation_reports_every_method_and_its_figures(tmp_path):
     rows = evaluate_ik(
         model, test, train, settings, robot, truth, **baseline, support=support, nearest=nearest
     )
+    # the cases spread over forked workers: the same rows, bar the solve times
+    forked = evaluate_ik(
+        model,
+        test,
+        train,
+        settings,
+        robot,
+        truth,
+        **baseline,
+        support=support,
+        nearest=nearest,
+        workers=2,
+    )
+    timings = [name for name in rows[0] if name.endswith("_ms")]
+    pd.testing.assert_frame_equal(
+        pd.DataFrame(forked).drop(columns=timings), pd.DataFrame(rows).drop(columns=timings)
+    )
     # a dataset without an off-grid split: the test split alone, at the top and under splits
     alone = summarise_splits(rows)
     assert (

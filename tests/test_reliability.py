@@ -412,6 +412,8 @@ def test_a_job_ends_and_its_run_is_killed_when_its_snakemake_is_killed(tmp_path)
     assert child.info.status == "KILLED"
     text = log.read_text()
     assert f"snakemake (pid {snakemake.pid}) is gone" in text and "interrupted" in text
+    # where the job was when it was ended: the main thread in the script's sleep
+    assert "thread MainThread:" in text and "time.sleep(60)" in text
 
 
 def test_a_job_outside_snakemake_has_no_watchdog():

@@ -18,10 +18,47 @@ SMALL = str(REPO / "config" / "small.yaml")
 
 
 def snakemake(workdir: Path, *args: str, timeout_s: float = 600) -> subprocess.CompletedProcess:
-    """Snakemake on the repository's workflow in ``workdir``; the timeout only stops a hang."""
-    return subprocess.run(
-        [*SNAKEMAKE, "-d", str(workdir), *args], capture_output=True, text=True, timeout=timeout_s
-    )
+    """Snakemake on the repository's workflow in ``workdir``; the timeout only stops a hang,
+    and fails naming the jobs that had not finished, with the ends of their logs."""
+    try:
+        return subprocess.run(
+            [*SNAKEMAKE, "-d", str(workdir), *args],
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+        )
+    except subprocess.TimeoutExpired as error:
+        stderr = error.stderr or b""
+        stderr = stderr.decode(errors="replace") if isinstance(stderr, bytes) else stderr
+        pytest.fail(f"snakemake ran past {timeout_s:.0f} s\n{unfinished_jobs(stderr, workdir)}")
+
+
+def unfinished_jobs(stderr: str, workdir: Path, lines: int = 15) -> str:
+    """The jobs that Snakemake's output ``stderr`` shows started and not finished, each with the
+    last ``lines`` lines of its log (relative to ``workdir``)."""
+    started: dict[str, tuple[str, str | None]] = {}  # jobid: (rule, log)
+    rule, log = None, None
+    finished = set()
+    for line in stderr.splitlines():
+        text = line.strip()
+        if text.startswith(("rule ", "localrule ")) and text.endswith(":"):
+            rule, log = text.split()[1].rstrip(":"), None
+        elif text.startswith("log: ") and rule:
+            log = text.removeprefix("log: ").split(",")[0].strip()
+        elif text.startswith("jobid: ") and rule:
+            started[text.split()[1]] = (rule, log)
+            rule = None
+        elif text.startswith("Finished jobid: "):
+            finished.add(text.split()[2])
+    parts = []
+    for jobid, (name, log_path) in started.items():
+        if jobid in finished:
+            continue
+        tail = "(no log)"
+        if log_path and (workdir / log_path).is_file():
+            tail = "\n".join((workdir / log_path).read_text(errors="replace").splitlines()[-lines:])
+        parts.append(f"--- job {jobid}, rule {name}, unfinished; {log_path}:\n{tail}")
+    return "\n".join(parts) or "no job was running:\n" + "\n".join(stderr.splitlines()[-lines:])
 
 
 def test_dry_run_on_the_paper_config(tmp_path):

@@ -28,6 +28,7 @@ from tdcr_mdn.ik.support import Support
 from tdcr_mdn.mdn.data import ConfigurationPoints
 from tdcr_mdn.mdn.model import eq7_loss
 from tdcr_mdn.mdn.trained import TrainedModel
+from tdcr_mdn.parallel import fork_map
 
 
 @dataclass
@@ -162,13 +163,10 @@ def evaluate_ik(
         for case in range(len(test)):
             report(evaluation.case(case))
         return rows
-    import multiprocessing
-
     _SHARED = evaluation
     try:
-        with multiprocessing.get_context("fork").Pool(min(workers, len(test))) as pool:
-            for row in pool.imap(_evaluate_case, range(len(test)), chunksize=4):
-                report(row)
+        for row in fork_map(_evaluate_case, range(len(test)), workers=workers, chunksize=4):
+            report(row)
     finally:
         _SHARED = None
     return rows

@@ -8,13 +8,14 @@ separator disks' poses (:class:`Body`, :class:`TrialShapes`)."""
 
 from __future__ import annotations
 
-import itertools
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 
 from tdcr_mdn.capture.scene import _interpolate_frames
 from tdcr_mdn.errors import TdcrError
+from tdcr_mdn.parallel import fork_map
 from tdcr_mdn.robot import CosseratRod, RobotSpec
 from tdcr_mdn.robot.stochastic import RobotEffects, StochasticRobot
 
@@ -98,7 +99,7 @@ def _simulate_range(
     return TrialShapes(positions, centres, frames)
 
 
-def _simulate_worker(spec, effects, states, first_trial, last_trial, seed) -> TrialShapes:
+def _simulate_worker(spec, effects, states, seed, first_trial, last_trial) -> TrialShapes:
     return _simulate_range(CosseratRod(spec), effects, states, first_trial, last_trial, seed)
 
 
@@ -118,25 +119,10 @@ def simulate_trials(
     workers = max(1, min(workers, trials))
     if workers == 1:
         return _simulate_range(rod, effects, states, 0, trials, seed)
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    edges = np.linspace(0, trials, workers + 1).round().astype(int)
-    # fork, as the IK's pool: spawn would re-run the caller's main module (a Snakemake script
-    # has no __main__ guard); the workers only run numba's kernels and numpy
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
-        parts = list(
-            pool.map(
-                _simulate_worker,
-                *zip(
-                    *[
-                        (rod.spec, effects, states, int(a), int(b), seed)
-                        for a, b in itertools.pairwise(edges)
-                    ],
-                    strict=True,
-                ),
-            )
-        )
+    edges = np.linspace(0, trials, workers + 1).round().astype(int).tolist()
+    # the workers only run numba's kernels and numpy
+    block = functools.partial(_simulate_worker, rod.spec, effects, states, seed)
+    parts = list(fork_map(block, edges[:-1], edges[1:], workers=workers))
     return TrialShapes(
         *(
             np.concatenate([getattr(p, name) for p in parts])

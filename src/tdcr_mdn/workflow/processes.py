@@ -12,7 +12,9 @@ import contextlib
 import logging
 import os
 import signal
+import sys
 import threading
+import traceback
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -124,13 +126,26 @@ def _kill_quietly(pid: int, sig: int) -> None:
         os.kill(pid, sig)
 
 
+def _stacks() -> str:
+    """The Python stack of every thread of this process but the calling one."""
+    names = {thread.ident: thread.name for thread in threading.enumerate()}
+    return "\n".join(
+        f"thread {names.get(ident, ident)}:\n" + "".join(traceback.format_stack(frame)).rstrip()
+        for ident, frame in sys._current_frames().items()
+        if ident != threading.get_ident()
+    )
+
+
 def _watch_snakemake(pid: int, started: str, log: logging.Logger, done: threading.Event) -> None:
     """Daemon thread: once Snakemake ``pid`` is gone, interrupt this job (its context marks
     its run KILLED); end it and its workers if it has not ended after GRACE_SECONDS."""
     while process_start(pid) == started:
         if done.wait(WATCH_SECONDS):
             return
-    log.error("snakemake (pid %d) is gone: ending this job", pid)
+    # where the job was, for a job that outlived its Snakemake because it hung
+    log.error(
+        "snakemake (pid %d) is gone: ending this job; its threads were at\n%s", pid, _stacks()
+    )
     workers = _descendants(os.getpid())
     for child in workers:
         _kill_quietly(child, signal.SIGTERM)
