@@ -106,6 +106,10 @@ def test_the_robot_model_and_the_cosserat_benchmark(results):
     report = read_json(results / "benchmarks" / "cosserat.json")
     assert report["per_call"]["tension"]["count"] == 300
     assert set(report["meets_targets"]) == {"tension", "displacement_warm", "displacement_cold"}
+    quoted = report["cpp_baseline_tension_median_ms_quoted"]
+    assert report["ratio_to_paper_baseline_tension"] == pytest.approx(
+        quoted / report["per_call"]["tension"]["median_ms"]
+    )
     for log in ("robot_model.log", "benchmark_cosserat.log", "simulate_shard/shard0.log"):
         assert (results / "logs" / log).stat().st_size > 0
 

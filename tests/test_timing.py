@@ -15,6 +15,7 @@ from tdcr_mdn.mdn.trained import save_model
 from tdcr_mdn.robot import load_robot_spec
 from tdcr_mdn.schema import pipeline_config
 from tdcr_mdn.timing import (
+    CPP_BASELINE_TENSION_MEDIAN_MS,
     TimingSettings,
     format_timing,
     interleaved_call_times,
@@ -95,6 +96,10 @@ def test_the_stage_report_covers_every_model_and_the_cosserat_solves(tmp_path):
     # the chosen network (4 -> 2 x 16 -> 30) in float32, rows padded to blocks of four
     assert floor["weight_bytes"] >= 4 * (4 * 16 + 16 + 16 * 16 + 16 + 16 * 30 + 30)
     assert set(report["meets_targets"]) == set(report["targets"])
+    # the C++ solver's median is quoted (no run measures it), under both of its names
+    paper = report["paper"]
+    assert paper["cpp_baseline_tension_median_ms_quoted"] == CPP_BASELINE_TENSION_MEDIAN_MS
+    assert paper["cpp_baseline_tension_median_ms_this_machine"] == CPP_BASELINE_TENSION_MEDIAN_MS
     assert report["machine"]["torch"] == torch.__version__ and report["threads"]["single_call"] == 1
     assert any("interleaved" in m for m in messages)
     json.dumps(report)  # serialisable as it is

@@ -35,7 +35,7 @@ def plot_timing(report: dict[str, Any], path: str) -> None:
     for yi, v in zip(y, values, strict=True):
         left.text(v * 1.1, yi, f"{v:.4g} ms", va="center", fontsize=8)
     paper = report["paper"]["mean_ms"]
-    cpp_ms = report["paper"]["cpp_baseline_tension_median_ms_this_machine"]
+    cpp_ms = report["paper"]["cpp_baseline_tension_median_ms_quoted"]
     for value, label, style in (
         (paper["mdn_mean"], "quoted, the paper: MDN (mean)", "--"),
         (

@@ -8,11 +8,11 @@ The public names are re-exported here: ``from tdcr_mdn.timing import time_calls`
 
 from tdcr_mdn.timing.cosserat import (
     COSSERAT_TARGETS_MS,
+    CPP_BASELINE_TENSION_MEDIAN_MS,
     benchmark_cosserat,
     format_cosserat_benchmark,
 )
 from tdcr_mdn.timing.stage import (
-    CPP_BASELINE_TENSION_MEDIAN_MS,
     PAPER_TIMING_MS,
     TimingOutputs,
     TimingSettings,

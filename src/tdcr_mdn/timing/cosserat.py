@@ -15,7 +15,15 @@ from tdcr_mdn.timing.tools import (
     uniform_configurations,
 )
 
-COSSERAT_TARGETS_MS = {"tension": 0.066, "displacement_warm": 1.0, "displacement_cold": 3.0}
+# quoted, not measured by any run of this project: the median per tension -> shape solve of a
+# C++/Eigen solver of the paper's kind, from the project's issue 2 (docs/performance.md); the
+# paper reports 0.39 ms mean on its own machine
+CPP_BASELINE_TENSION_MEDIAN_MS = 0.066
+COSSERAT_TARGETS_MS = {
+    "tension": CPP_BASELINE_TENSION_MEDIAN_MS,
+    "displacement_warm": 1.0,
+    "displacement_cold": 3.0,
+}
 
 
 def benchmark_cosserat(
@@ -27,8 +35,8 @@ def benchmark_cosserat(
     tension: random tensions in [0, max_tension]; displacement_cold: random displacements
     inside the limits, each solved from scratch; displacement_warm: a path of configurations at
     most ``path_step`` (m) apart per tendon, each warm-started from the previous solution.
-    The anchor: the paper's C++/Eigen baseline runs tension -> shape in 0.066 ms median on the
-    project's reference machine (the paper reports 0.39 ms mean on its own).
+    The anchor, quoted and not measured here: a C++/Eigen solver of the paper's kind runs
+    tension -> shape in CPP_BASELINE_TENSION_MEDIAN_MS median (the paper reports 0.39 ms mean).
     """
     from tdcr_mdn.robot import CosseratRod, load_robot_spec
 
@@ -71,7 +79,10 @@ def benchmark_cosserat(
         "meets_targets": {
             key: times[key].median_ms <= target for key, target in COSSERAT_TARGETS_MS.items()
         },
-        "ratio_to_paper_baseline_tension": 0.066 / times["tension"].median_ms,
+        # the quoted C++ median over this run's: > 1 where this solver is the slower
+        "ratio_to_paper_baseline_tension": CPP_BASELINE_TENSION_MEDIAN_MS
+        / times["tension"].median_ms,
+        "cpp_baseline_tension_median_ms_quoted": CPP_BASELINE_TENSION_MEDIAN_MS,
         "mean_iterations": {
             "displacement_cold": float(cold_runs[:, 0].mean()),
             "displacement_warm": float(warm_runs[:, 0].mean()),

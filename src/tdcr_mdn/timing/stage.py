@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from tdcr_mdn.timing.cosserat import CPP_BASELINE_TENSION_MEDIAN_MS
 from tdcr_mdn.timing.report import format_timing, timing_metrics, timing_table
 from tdcr_mdn.timing.tools import (
     ALLOWED_CPUS,
@@ -55,9 +56,6 @@ class TimingSettings:
 
 
 PAPER_TIMING_MS = {"mdn_mean": 0.33, "cosserat_tension_mean": 0.39}
-# quoted, not measured by any run: the project's figure for the paper's C++/Eigen solver, tension
-# -> shape, median on the project's reference machine (the paper reports 0.39 ms mean)
-CPP_BASELINE_TENSION_MEDIAN_MS = 0.066
 
 
 def _load_models(robot: str, models: dict[str, str]) -> tuple[Any, dict[str, Any]]:
@@ -278,6 +276,9 @@ def time_kinematics(
         "paper": {
             "mean_ms": PAPER_TIMING_MS,
             "ratio": PAPER_TIMING_MS["cosserat_tension_mean"] / PAPER_TIMING_MS["mdn_mean"],
+            "cpp_baseline_tension_median_ms_quoted": CPP_BASELINE_TENSION_MEDIAN_MS,
+            # the same quoted figure under its first name, which scripts may read: no run of
+            # this project measures it on this machine
             "cpp_baseline_tension_median_ms_this_machine": CPP_BASELINE_TENSION_MEDIAN_MS,
         },
         "targets": dict(settings.budgets),
