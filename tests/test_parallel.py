@@ -7,12 +7,11 @@ from __future__ import annotations
 import faulthandler
 import os
 from concurrent.futures.process import BrokenProcessPool
-from pathlib import Path
 
 import pytest
 
 from tdcr_mdn.parallel import fork_map
-from tdcr_mdn.workflow import interrupts_raise
+from tdcr_mdn.workflow import interrupts_raise, processes
 
 HANG_S = 120  # a hang fails the test (and ends pytest) instead of stalling CI
 
@@ -25,19 +24,8 @@ def no_hang():
 
 
 def _children() -> set[int]:
-    """This process's living children (from /proc)."""
-    me = str(os.getpid())
-    found = set()
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                stat = (entry / "stat").read_text()
-            except OSError:
-                continue
-            fields = stat[stat.rindex(")") + 2 :].split()
-            if fields[1] == me and fields[0] != "Z":
-                found.add(int(entry.name))
-    return found
+    """This process's descendants, from the watchdog's /proc walk."""
+    return set(processes._descendants(os.getpid()))
 
 
 def _power(base: int, exponent: int) -> tuple[int, int]:
