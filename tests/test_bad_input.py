@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import shutil
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -383,10 +384,13 @@ def test_train_bounds_the_learning_rate(files, tmp_path, capsys, value, message)
 
 
 def test_a_diverging_training_is_an_error(files, monkeypatch):
-    original = train_module._batch_nll
-    monkeypatch.setattr(train_module, "_batch_nll", lambda *a: original(*a) * float("nan"))
+    # the loss turns NaN at the first step, and with it every weight after the update
+    original = train_module.PackNLL.apply
+    nan_loss = SimpleNamespace(apply=lambda *a: original(*a) * float("nan"))
+    monkeypatch.setattr(train_module, "PackNLL", nan_loss)
     data, metadata = load_split(files / "dataset", "train")
-    with pytest.raises(TdcrError, match="training diverged: no epoch gave a finite validation"):
+    message = r"training diverged \(K=2, seed 0\): no epoch gave a finite validation"
+    with pytest.raises(TdcrError, match=message):
         train(
             data,
             robot_limits(metadata),

@@ -152,8 +152,8 @@ def test_save_and_load_give_identical_outputs(tmp_path):
 
 
 def _scheduled_rates(schedule: str, learning_rate: float, total_steps: int) -> list[float]:
-    """The step size of every optimiser step under the training's scheduler."""
-    from tdcr_mdn.mdn.train import learning_rate_scheduler
+    """The step size of every optimiser step under the reference trainer's torch scheduler."""
+    from tdcr_mdn.mdn.train_reference import learning_rate_scheduler
 
     optimiser = torch.optim.Adam([torch.nn.Parameter(torch.zeros(1))], lr=learning_rate)
     scheduler = learning_rate_scheduler(optimiser, schedule, total_steps)
@@ -171,10 +171,17 @@ def test_the_cosine_schedule_falls_from_the_learning_rate_to_a_hundredth(tmp_pat
         progress = min(1.0, step / max(1, total_steps - 1))
         return 0.01 + 0.99 * 0.5 * (1.0 + np.cos(np.pi * progress))
 
+    from tdcr_mdn.mdn.train import learning_rate_at
+
     for total_steps in (1, 2, 3, 101, 9750):  # 9750: the paper-scale run's 150 epochs x 65
         rates = _scheduled_rates("cosine", 3e-3, total_steps)
         expected = [3e-3 * closed_form(step, total_steps) for step in range(total_steps)]
         np.testing.assert_allclose(rates, expected, rtol=1e-13, atol=0)
+        # the packed trainer's closed form is torch's scheduler, step for step
+        ours = [learning_rate_at(step, total_steps, 3e-3, "cosine") for step in range(total_steps)]
+        np.testing.assert_allclose(ours, rates, rtol=1e-13, atol=0)
+        constant = [learning_rate_at(step, total_steps, 3e-3, "constant") for step in range(3)]
+        assert constant == _scheduled_rates("constant", 3e-3, 3)
     factors = [r / 3e-3 for r in _scheduled_rates("cosine", 3e-3, 101)]
     assert factors[0] == 1.0 and factors[-1] == pytest.approx(0.01)
     assert factors[50] == pytest.approx((1.0 + 0.01) / 2)  # half-way down the cosine

@@ -144,7 +144,7 @@ def test_the_small_config_runs_end_to_end_on_slurm(tmp_path, cluster, tracking_s
     assert len(jobs) >= 20 and records == {("COMPLETED", ACCOUNT)}, jobs
     logs = workdir / ".snakemake" / "slurm_logs"  # rule_<name>/[<wildcards>/]<job>.log
     rules = {p.relative_to(logs).parts[0].removeprefix("rule_") for p in logs.rglob("*.log")}
-    assert {"simulate_shard", "train_model", "timing", "ik", "planning", "report"} <= rules
+    assert {"simulate_shard", "train_models", "timing", "ik", "planning", "report"} <= rules
     # and all of them tracked through the one server
     client = MlflowClient(tracking_uri=tracking_server)
     experiment = client.get_experiment_by_name("tdcr-mdn-reproduction")

@@ -78,7 +78,8 @@ def test_list_valued_settings_sweep_every_combination(tmp_path):
         for line in result.stdout.splitlines()
         if len(line.split()) == 2 and line.split()[1].isdigit()
     }
-    assert jobs["train_model"] == 2 * 2 * 3 * 3  # hidden x learning_rate x K x seed
+    # a job per (combination, K), each training its 3 seeds as one pack
+    assert jobs["train_models"] == 2 * 2 * 3  # hidden x learning_rate x K
     assert "results/models/hidden-64_learning_rate-0.003/K7/seed2/model.pt" in result.stdout
 
 

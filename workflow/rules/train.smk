@@ -1,6 +1,7 @@
 # The mixture density network: one tracking parent run per sweep, one job per (combination of
-# swept settings, K, seed), then the choice of K on the validation split (the paper's parsimony
-# rule, mode collapse excluded) and Figs. 4 and 5.
+# swept settings, K) that trains the K's seeds together as one pack (docs/performance.md: why
+# this size of job), then the choice of K on the validation split (the paper's parsimony rule,
+# mode collapse excluded) and Figs. 4 and 5.
 
 # every model of the sweep, and the metrics of each
 SWEEP_MODELS = expand(
@@ -26,38 +27,39 @@ rule mlflow_parent:
         "../../scripts/mlflow_parent.py"
 
 
-rule train_model:
-    """Trains one model of the sweep and evaluates it on the validation and test splits."""
+rule train_models:
+    """Trains the seeds of one K of one combination together, and evaluates each on the
+    validation and test splits."""
     input:
         configurations="results/dataset/configurations.parquet",
         points="results/dataset/points.parquet",
         metadata="results/dataset/dataset.json",
         parent="results/mlflow/parent_run.json",
     output:
-        weights="results/models/{combo}/K{k}/seed{seed}/model.pt",
-        model="results/models/{combo}/K{k}/seed{seed}/model.json",
-        metrics="results/models/{combo}/K{k}/seed{seed}/metrics.json",
+        weights=expand("results/models/{{combo}}/K{{k}}/seed{seed}/model.pt", seed=SEEDS),
+        model=expand("results/models/{{combo}}/K{{k}}/seed{seed}/model.json", seed=SEEDS),
+        metrics=expand("results/models/{{combo}}/K{{k}}/seed{seed}/metrics.json", seed=SEEDS),
     log:
-        "results/logs/train_model/{combo}_K{k}_seed{seed}.log",
+        "results/logs/train_models/{combo}_K{k}.log",
     benchmark:
-        "results/benchmarks/rules/train_model/{combo}_K{k}_seed{seed}.tsv"
+        "results/benchmarks/rules/train_models/{combo}_K{k}.tsv"
     wildcard_constraints:
         k=r"\d+",
-        seed=r"\d+",
     conda:
         ENV
     threads: 1
     resources:
-        mem_mb=4000,
+        mem_mb=5000,
         runtime=60,
     params:
         settings=lambda wildcards: SWEEP[wildcards.combo],
+        seeds=SEEDS,
         collapse_threshold=config["train"]["collapse_threshold"],
         duplicate_overlap=config["train"]["duplicate_overlap"],
         # one validation split for every seed, so that their validation NLLs compare
         validation_seed=config["seed"],
     script:
-        "../../scripts/train_model.py"
+        "../../scripts/train_models.py"
 
 
 rule select_model:

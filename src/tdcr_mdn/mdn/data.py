@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from numba import njit, prange
 
 from tdcr_mdn.capture.protocol import displacement_columns
 from tdcr_mdn.errors import TdcrError
@@ -101,10 +102,30 @@ class ConfigurationPoints:
     ) -> np.ndarray:
         """(len(rows), per_configuration, 3) points drawn uniformly (with replacement) from each
         configuration's cloud."""
-        offsets = np.floor(
-            rng.random((len(rows), per_configuration)) * self.count[rows][:, None]
-        ).astype(np.int64)
-        return self.points[self.start[rows][:, None] + offsets]
+        return self.sample_pack(rows[None], rng.random((len(rows), per_configuration))[None])[0]
+
+    def sample_pack(self, rows: np.ndarray, uniform: np.ndarray) -> np.ndarray:
+        """(M, B, P, 3) points: for each of M draws of B configurations ``rows`` (M, B), the
+        points at uniform (M, B, P) in [0, 1) along each configuration's cloud, point
+        floor(uniform * count). M draws at once, in parallel, since reading points at random
+        from a cloud of millions is bound by memory latency (numpy's fancy indexing reads
+        one point at a time)."""
+        rows = np.ascontiguousarray(rows, np.int64)
+        out = np.empty((*uniform.shape, 3), self.points.dtype)
+        _gather(self.points, self.start, self.count, rows, np.ascontiguousarray(uniform), out)
+        return out
+
+
+@njit(cache=True, parallel=True, boundscheck=False)
+def _gather(points, start, count, rows, uniform, out):
+    for m in prange(rows.shape[0]):
+        for b in range(rows.shape[1]):
+            first, n = start[rows[m, b]], count[rows[m, b]]
+            for p in range(uniform.shape[2]):
+                j = first + np.int64(np.floor(uniform[m, b, p] * n))
+                out[m, b, p, 0] = points[j, 0]
+                out[m, b, p, 1] = points[j, 1]
+                out[m, b, p, 2] = points[j, 2]
 
 
 def _finite_column(table: pd.DataFrame, column: str, dtype: type, source: Path) -> np.ndarray:

@@ -1,6 +1,7 @@
-"""The model stages: rule train_model (one model of the sweep, :func:`run_train`) and rule
-select_model (the paper's choice of K, :func:`run_selection`); each returns what its rule
-writes. The settings: :meth:`tdcr_mdn.mdn.settings.TrainSettings.from_config`."""
+"""The model stages: rule train_models (the seeds of one K of one sweep combination, trained
+as a pack, :func:`run_train`) and rule select_model (the paper's choice of K,
+:func:`run_selection`); each returns what its rule writes. The settings:
+:meth:`tdcr_mdn.mdn.settings.TrainSettings.from_config`."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import logging
 import os
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,14 +19,14 @@ from tdcr_mdn.mdn.data import ConfigurationPoints, robot_limits
 from tdcr_mdn.mdn.model import eq7_loss
 from tdcr_mdn.mdn.settings import TrainSettings
 from tdcr_mdn.mdn.sweep import choose_model
-from tdcr_mdn.mdn.train import dataset_nll, split_training, train, weight_statistics
+from tdcr_mdn.mdn.train import dataset_nll, split_training, train_models, weight_statistics
 from tdcr_mdn.mdn.trained import TrainedModel
 
 
 @dataclass
 class TrainOutputs:
-    """What rule train_model writes: the model (its folder), metrics.json (less its MLflow
-    ids, which the tracking adds) and the child run's metrics."""
+    """What rule train_models writes per model: the model (its folder), metrics.json (less its
+    MLflow ids, which the tracking adds) and the child run's metrics."""
 
     model: TrainedModel
     metrics: dict[str, Any]
@@ -33,22 +34,39 @@ class TrainOutputs:
 
 
 def run_train(
-    settings: TrainSettings,
+    settings: Sequence[TrainSettings],
     combination: str,
     data: ConfigurationPoints,
     test: ConfigurationPoints,
     metadata: dict[str, Any],
     collapse_threshold: float,
     duplicate_overlap: float,
-    on_epoch: Callable[[int, float, float], None] | None = None,
+    on_epoch: Callable[[int, int, float, float], None] | None = None,
     threads: int = 1,
     log: logging.Logger | None = None,
-) -> TrainOutputs:
-    """Trains one model of the sweep on the training split ``data`` and evaluates it on its
-    validation part (every point: the number K is chosen on) and on ``test``, with the
-    weights' collapse statistics; NLLs in nats per point."""
+) -> list[TrainOutputs]:
+    """Trains the models of ``settings`` (a pack: one combination, :func:`train_models`) on
+    the training split ``data`` and evaluates each on its validation part (every point: the
+    number K is chosen on) and on ``test``, with the weights' collapse statistics; NLLs in nats
+    per point. ``on_epoch(index, epoch, train_nll, val_nll)``, index into ``settings``."""
     log = log or logging.getLogger(__name__)
-    model = train(data, robot_limits(metadata), settings, on_epoch, log, threads=threads)
+    models = train_models(data, robot_limits(metadata), settings, on_epoch, log, threads=threads)
+    return [
+        _evaluate(model, combination, data, test, collapse_threshold, duplicate_overlap, log)
+        for model in models
+    ]
+
+
+def _evaluate(
+    model: TrainedModel,
+    combination: str,
+    data: ConfigurationPoints,
+    test: ConfigurationPoints,
+    collapse_threshold: float,
+    duplicate_overlap: float,
+    log: logging.Logger,
+) -> TrainOutputs:
+    settings = model.settings
     started = time.perf_counter()
     _, validation = split_training(data, settings)
     val_nll, val_points = dataset_nll(model, validation)
@@ -71,6 +89,7 @@ def run_train(
         "best_val_nll": model.history["best_val_nll"],
         "best_epoch": model.history["best_epoch"],
         "train_seconds": model.history["train_seconds"],
+        "pack_size": model.history["pack_size"],
         "evaluate_seconds": time.perf_counter() - started,
         "collapse": collapse,
     }

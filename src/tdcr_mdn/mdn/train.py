@@ -8,53 +8,60 @@ best epoch's weights are kept. The model's ``seed`` feeds its initialisation and
 ``validation_seed`` the validation split, so that the seeds of a sweep share one validation set
 and their validation NLLs compare. Every NLL reported is the exact one, in nats per point with
 points in metres (the paper's Eq. 7 convention: :func:`tdcr_mdn.mdn.model.eq7_loss`).
+
+:func:`train_models` trains a pack of networks (the seeds and K of one sweep combination)
+together, as one batched computation (:mod:`tdcr_mdn.mdn.pack`, the loss and its gradient
+compiled in :mod:`tdcr_mdn.mdn.mixture_nll`); each keeps its own initialisation, data order,
+learning-rate schedule and early stopping, exactly as if trained alone (the plain formulation:
+:mod:`tdcr_mdn.mdn.train_reference`). A network that stops leaves the pack, so the others
+step on without it.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
+import numba
 import numpy as np
 import torch
 
 from tdcr_mdn.errors import TdcrError
-from tdcr_mdn.mdn.data import (
-    ConfigurationPoints,
-    fit_normalisation,
-    validation_split,
-)
+from tdcr_mdn.mdn.data import ConfigurationPoints, fit_normalisation, validation_split
+from tdcr_mdn.mdn.mixture_nll import PackNLL, mixture_nll_sums
 from tdcr_mdn.mdn.model import MixtureDensityNetwork, mixture_log_density
+from tdcr_mdn.mdn.pack import PackAdam, PackedNetworks
 from tdcr_mdn.mdn.settings import TrainSettings
 from tdcr_mdn.mdn.trained import TrainedModel
 
 FINAL_LEARNING_RATE_FRACTION = 0.01  # where the cosine ends, relative to learning_rate
+# what the networks of one pack must share: the step's shapes, the architecture, the split
+PACK_SHARED = (
+    "hidden",
+    "depth",
+    "points_per_configuration",
+    "batch_configurations",
+    "validation_fraction",
+    "split_seed",
+)
 
 
-def learning_rate_scheduler(
-    optimiser: torch.optim.Optimizer, schedule: str, total_steps: int
-) -> torch.optim.lr_scheduler.LRScheduler:
-    """The step size of each of the ``total_steps`` optimiser steps (``step()`` after each),
-    from the optimiser's ``learning_rate``: that throughout for "constant"; for "cosine", that at
-    the first step falling along half a cosine to FINAL_LEARNING_RATE_FRACTION of it at the last:
-    torch's CosineAnnealingLR with T_max the last step's index, which gives the closed form
-    low + (1 - low) (1 + cos(pi step / (total_steps - 1))) / 2 to 1e-13 (tests/test_mdn.py).
-    Small steps at the end settle the weights in the minimum that large ones keep jumping
-    around; on the paper-scale data this halved the IK's tip error against a constant step size
-    (docs/design.md)."""
+def learning_rate_at(step: int, total_steps: int, learning_rate: float, schedule: str) -> float:
+    """The step size of optimiser step ``step`` (0-based) of ``total_steps``: ``learning_rate``
+    throughout for "constant"; for "cosine", from it at the first step along half a cosine to
+    FINAL_LEARNING_RATE_FRACTION of it at the last, low + (1 - low) (1 + cos(pi step /
+    (total_steps - 1))) / 2 times it (torch's CosineAnnealingLR gives the same to 1e-13:
+    tests/test_mdn.py). Small steps at the end settle the weights in the minimum that large
+    ones keep jumping around; on the paper-scale data this halved the IK's tip error against a
+    constant step size (docs/design.md)."""
     if schedule == "constant":
-        return torch.optim.lr_scheduler.LambdaLR(optimiser, lambda _: 1.0)
-    (base,) = {group["lr"] for group in optimiser.param_groups}
-    return torch.optim.lr_scheduler.CosineAnnealingLR(
-        optimiser, T_max=max(1, total_steps - 1), eta_min=FINAL_LEARNING_RATE_FRACTION * base
-    )
-
-
-def _batch_nll(network, inputs, points, log_jacobian) -> torch.Tensor:
-    log_w, means, u = network(inputs)
-    return -(mixture_log_density(points, log_w, means, u).mean()) + log_jacobian
+        return learning_rate
+    progress = min(1.0, step / max(1, total_steps - 1))
+    low = FINAL_LEARNING_RATE_FRACTION
+    return learning_rate * (low + (1.0 - low) * 0.5 * (1.0 + math.cos(math.pi * progress)))
 
 
 def dataset_nll(
@@ -90,6 +97,182 @@ def split_training(
     return data.subset(train_rows), data.subset(val_rows)
 
 
+def _check_pack(settings: Sequence[TrainSettings]) -> None:
+    if not settings:
+        raise TdcrError("train_models: no settings to train")
+    for name in PACK_SHARED:
+        values = {getattr(s, name) for s in settings}
+        if len(values) > 1:
+            raise TdcrError(
+                f"the networks of one pack must share {name}; got {sorted(values, key=str)}"
+            )
+    keys = [(s.components, s.seed) for s in settings]
+    if len(set(keys)) < len(keys):
+        raise TdcrError(f"a pack trains each (K, seed) once; got {keys}")
+
+
+def train_models(
+    data: ConfigurationPoints,
+    limits: np.ndarray,
+    settings: Sequence[TrainSettings],
+    on_epoch: Callable[[int, int, float, float], None] | None = None,
+    log: logging.Logger | None = None,
+    threads: int = 1,
+) -> list[TrainedModel]:
+    """Train one network per ``settings`` (a pack: they share PACK_SHARED) on the
+    configurations of ``data`` (the dataset's train split), together. ``on_epoch(index, epoch,
+    train_nll, val_nll)`` after each network's epochs (``index`` into ``settings``). Returns the
+    models in the order of ``settings``."""
+    log = log or logging.getLogger(__name__)
+    _check_pack(settings)
+    torch.set_num_threads(max(1, threads))
+    numba.set_num_threads(min(max(1, threads), numba.config.NUMBA_NUM_THREADS))
+    first = settings[0]
+    training, validation = split_training(data, first)
+    normalisation = fit_normalisation(training, limits)
+    n_tendons = normalisation.limits.shape[0]
+    networks = []
+    for s in settings:
+        torch.manual_seed(s.seed)  # each network's initialisation, as if trained alone
+        networks.append(MixtureDensityNetwork(n_tendons, s.components, s.hidden, s.depth))
+    pack = PackedNetworks(networks)
+    adam = PackAdam(pack)
+    rngs = [np.random.default_rng([s.seed, 0x7A1]) for s in settings]
+    # the points normalised once (what normalisation.points(sample) gives, in float32)
+    scaled = ConfigurationPoints(
+        training.config_ids,
+        training.displacements,
+        normalisation.points(training.points).astype(np.float32),
+        training.start,
+        training.count,
+    )
+    train_inputs = torch.as_tensor(
+        normalisation.inputs(training.displacements), dtype=torch.float32
+    )
+    # a fixed validation sample, so that epochs are compared on the same points
+    val_inputs = torch.as_tensor(
+        normalisation.inputs(validation.displacements), dtype=torch.float32
+    )
+    val_points = normalisation.points(
+        validation.sample(
+            np.arange(len(validation)),
+            first.points_per_configuration,
+            np.random.default_rng([first.split_seed, 0x7A2]),
+        )
+    ).astype(np.float32)[None]
+    jacobian = normalisation.log_jacobian
+    batch, per_configuration = first.batch_configurations, first.points_per_configuration
+    steps_per_epoch = -(-len(training) // batch)
+    histories: list[dict[str, Any]] = [
+        {"train_nll": [], "val_nll": [], "learning_rate": [], "epoch_seconds": []} for _ in settings
+    ]
+    best: list[tuple[float, int, list[torch.Tensor] | None]] = [(np.inf, -1, None)] * len(settings)
+    finished_seconds = [0.0] * len(settings)
+    active = list(range(len(settings)))  # the pack's rows, as indices into settings
+    step = 0
+    began = time.perf_counter()
+    for epoch in range(max(s.epochs for s in settings)):
+        started = time.perf_counter()
+        orders = [rngs[i].permutation(len(training)) for i in active]
+        losses = np.zeros(len(active))
+        for start in range(0, len(training), batch):
+            rows = np.stack([order[start : start + batch] for order in orders])
+            # each network's own draw, as sample() makes it, then all read at once
+            uniform = np.stack([rngs[i].random((rows.shape[1], per_configuration)) for i in active])
+            points = scaled.sample_pack(rows, uniform)
+            log_w, means, u = pack.forward(train_inputs[torch.from_numpy(rows)])
+            nll = PackNLL.apply(log_w, means, u, points, pack.components)
+            nll.sum().backward()
+            rates = [
+                learning_rate_at(
+                    step,
+                    settings[i].epochs * steps_per_epoch,
+                    settings[i].learning_rate,
+                    settings[i].learning_rate_schedule,
+                )
+                for i in active
+            ]
+            adam.step(torch.tensor(rates, dtype=torch.float64))
+            step += 1
+            losses += (nll.detach().double().numpy() + jacobian) * rows.shape[1]
+        with torch.no_grad():
+            log_w, means, u = pack.forward(val_inputs.expand(len(active), -1, -1))
+        sums = mixture_nll_sums(
+            val_points, log_w.numpy(), means.numpy(), u.numpy(), pack.components
+        )
+        val_nlls = -sums / (val_points.shape[1] * val_points.shape[2]) + jacobian
+        seconds = time.perf_counter() - started
+        keep = []
+        for row, i in enumerate(active):
+            s, history = settings[i], histories[i]
+            train_nll, val = float(losses[row] / len(training)), float(val_nlls[row])
+            history["train_nll"].append(train_nll)
+            history["val_nll"].append(val)
+            history["learning_rate"].append(rates[row])  # of the epoch's last step
+            history["epoch_seconds"].append(seconds)  # the pack's epoch
+            if on_epoch is not None:
+                on_epoch(i, epoch, train_nll, val)
+            if val < best[i][0]:
+                best[i] = (val, epoch, pack.state(row))
+            if epoch % 10 == 0 or epoch == s.epochs - 1:
+                log.info(
+                    "K=%d seed %d epoch %d: train NLL %.4f, validation NLL %.4f (best %.4f at %d)",
+                    s.components,
+                    s.seed,
+                    epoch,
+                    train_nll,
+                    val,
+                    best[i][0],
+                    best[i][1],
+                )
+            if not np.isfinite(train_nll):
+                # the weights are no longer finite: no later epoch can recover
+                log.warning(
+                    "K=%d seed %d epoch %d: the training NLL is not finite; stopping",
+                    s.components,
+                    s.seed,
+                    epoch,
+                )
+            elif epoch - best[i][1] >= s.patience:
+                log.info(
+                    "K=%d seed %d: early stop at epoch %d: no validation gain for %d epochs",
+                    s.components,
+                    s.seed,
+                    epoch,
+                    s.patience,
+                )
+            elif epoch < s.epochs - 1:
+                keep.append(row)
+                continue
+            finished_seconds[i] = time.perf_counter() - began
+        if len(keep) < len(active):
+            if not keep:
+                break
+            log.info("%d of %d networks still training", len(keep), len(settings))
+            pack.keep(keep)
+            adam.keep(keep)
+            active = [active[row] for row in keep]
+    models = []
+    for i, s in enumerate(settings):
+        value, epoch, state = best[i]
+        if state is None:
+            raise TdcrError(
+                f"training diverged (K={s.components}, seed {s.seed}): no epoch gave a finite "
+                f"validation NLL (learning_rate {s.learning_rate} too large?)"
+            )
+        histories[i].update(
+            best_epoch=epoch,
+            best_val_nll=value,
+            train_seconds=finished_seconds[i],
+            pack_size=len(settings),
+            train_configurations=len(training),
+            val_configurations=len(validation),
+        )
+        pack.unpack(state, networks[i])
+        models.append(TrainedModel(networks[i], normalisation, s, histories[i]))
+    return models
+
+
 def train(
     data: ConfigurationPoints,
     limits: np.ndarray,
@@ -98,113 +281,10 @@ def train(
     log: logging.Logger | None = None,
     threads: int = 1,
 ) -> TrainedModel:
-    """Train on the configurations of ``data`` (the dataset's train split)."""
-    log = log or logging.getLogger(__name__)
-    torch.manual_seed(settings.seed)
-    torch.set_num_threads(max(1, threads))
-    rng = np.random.default_rng([settings.seed, 0x7A1])
-    training, validation = split_training(data, settings)
-    normalisation = fit_normalisation(training, limits)
-    network = MixtureDensityNetwork(
-        normalisation.limits.shape[0], settings.components, settings.hidden, settings.depth
-    )
-    optimiser = torch.optim.Adam(network.parameters(), lr=settings.learning_rate)
-    model = TrainedModel(network, normalisation, settings, {})
-    train_inputs = torch.as_tensor(
-        normalisation.inputs(training.displacements), dtype=torch.float32
-    )
-    # a fixed validation sample, so that epochs are compared on the same points
-    val_inputs = torch.as_tensor(
-        normalisation.inputs(validation.displacements), dtype=torch.float32
-    )
-    val_points = torch.as_tensor(
-        normalisation.points(
-            validation.sample(
-                np.arange(len(validation)),
-                settings.points_per_configuration,
-                np.random.default_rng([settings.split_seed, 0x7A2]),
-            )
-        ),
-        dtype=torch.float32,
-    )
-    jacobian = normalisation.log_jacobian
-    history: dict[str, list[float]] = {
-        "train_nll": [],
-        "val_nll": [],
-        "learning_rate": [],  # of the epoch's last step
-        "epoch_seconds": [],
-    }
-    best = (np.inf, -1, None)
-    steps_per_epoch = -(-len(training) // settings.batch_configurations)
-    scheduler = learning_rate_scheduler(
-        optimiser, settings.learning_rate_schedule, settings.epochs * steps_per_epoch
-    )
-    began = time.perf_counter()
-    for epoch in range(settings.epochs):
-        started = time.perf_counter()
-        network.train()
-        order = rng.permutation(len(training))
-        losses, weights = [], []
-        for first in range(0, len(order), settings.batch_configurations):
-            rows = order[first : first + settings.batch_configurations]
-            points = torch.as_tensor(
-                normalisation.points(training.sample(rows, settings.points_per_configuration, rng)),
-                dtype=torch.float32,
-            )
-            loss = _batch_nll(network, train_inputs[rows], points, jacobian)
-            optimiser.zero_grad()
-            loss.backward()
-            optimiser.step()
-            rate = optimiser.param_groups[0]["lr"]  # this step's; the scheduler sets the next
-            scheduler.step()
-            losses.append(float(loss.detach()))
-            weights.append(len(rows))
-        network.eval()
-        with torch.no_grad():
-            val = float(_batch_nll(network, val_inputs, val_points, jacobian))
-        train_nll = float(np.average(losses, weights=weights))
-        history["train_nll"].append(train_nll)
-        history["val_nll"].append(val)
-        history["learning_rate"].append(rate)
-        history["epoch_seconds"].append(time.perf_counter() - started)
-        if on_epoch is not None:
-            on_epoch(epoch, train_nll, val)
-        if not np.isfinite(train_nll):
-            # the weights are no longer finite: no later epoch can recover
-            log.warning("epoch %d: the training NLL is not finite; stopping", epoch)
-            break
-        if val < best[0]:
-            best = (val, epoch, {k: v.clone() for k, v in network.state_dict().items()})
-        if epoch % 10 == 0 or epoch == settings.epochs - 1:
-            log.info(
-                "K=%d epoch %d: train NLL %.4f, validation NLL %.4f (best %.4f at %d)",
-                settings.components,
-                epoch,
-                train_nll,
-                val,
-                best[0],
-                best[1],
-            )
-        if epoch - best[1] >= settings.patience:
-            log.info(
-                "early stop at epoch %d: no validation gain for %d epochs", epoch, settings.patience
-            )
-            break
-    if best[2] is None:
-        raise TdcrError(
-            f"training diverged: no epoch gave a finite validation NLL "
-            f"(learning_rate {settings.learning_rate} too large?)"
-        )
-    network.load_state_dict(best[2])
-    history.update(
-        best_epoch=best[1],
-        best_val_nll=best[0],
-        train_seconds=time.perf_counter() - began,
-        train_configurations=len(training),
-        val_configurations=len(validation),
-    )
-    model.history = history
-    return model
+    """One network, a pack of one (:func:`train_models`); ``on_epoch(epoch, train_nll,
+    val_nll)``."""
+    callback = None if on_epoch is None else (lambda _, epoch, t, v: on_epoch(epoch, t, v))
+    return train_models(data, limits, [settings], callback, log, threads)[0]
 
 
 def bhattacharyya_coefficient(
