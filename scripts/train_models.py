@@ -38,9 +38,7 @@ with StageJob(snakemake) as job, contextlib.ExitStack() as runs:
         run_ids.append(run_id)
 
     def on_epoch(index, epoch, train_nll, val_nll):
-        job.track(
-            {"train_nll": train_nll, "val_nll": val_nll}, step=epoch, run_id=run_ids[index]
-        )
+        job.track({"train_nll": train_nll, "val_nll": val_nll}, step=epoch, run_id=run_ids[index])
 
     outputs = run_train(
         settings,
@@ -58,9 +56,7 @@ with StageJob(snakemake) as job, contextlib.ExitStack() as runs:
         model_folder = os.path.dirname(job.output.model[index])
         save_model(result.model, model_folder)
         logging_started = time.perf_counter()
-        model_id = job.tracker.log_model(
-            run_ids[index], model_folder, tags={"combination": combo}
-        )
+        model_id = job.tracker.log_model(run_ids[index], model_folder, tags={"combination": combo})
         job.log.info(
             "MLflow model models:/%s logged in %.2f s",
             model_id,
