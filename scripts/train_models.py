@@ -8,7 +8,7 @@ import contextlib
 import os
 import time
 
-from tdcr_mdn.mdn.data import load_split
+from tdcr_mdn.mdn.data import load_splits
 from tdcr_mdn.mdn.settings import TrainSettings
 from tdcr_mdn.mdn.stage import run_train
 from tdcr_mdn.mdn.trained import save_model
@@ -24,8 +24,8 @@ with StageJob(snakemake) as job, contextlib.ExitStack() as runs:
         for seed in seeds
     ]
     folder = os.path.dirname(job.input.metadata)
-    data, metadata = load_split(folder, "train")
-    test, _ = load_split(folder, "test")
+    loaded, metadata = load_splits(folder, ["train", "test"])
+    data, test = loaded["train"], loaded["test"]
     run_ids = []
     for seed, model_settings in zip(seeds, settings, strict=True):
         name = f"K{k}-seed{seed}" if combo == "default" else f"{combo} K{k}-seed{seed}"

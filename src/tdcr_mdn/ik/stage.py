@@ -94,19 +94,23 @@ def run_ik(
     import pandas as pd
 
     from tdcr_mdn.figures.ik import plot_fig8, plot_fig9
-    from tdcr_mdn.mdn.data import load_split, robot_limits
+    from tdcr_mdn.ingest.dataset import read_dataset_metadata
+    from tdcr_mdn.mdn.data import load_splits, robot_limits
     from tdcr_mdn.mdn.trained import check_tendons
 
     log = log or logging.getLogger(__name__)
     solver = settings.solver
-    train, metadata = load_split(dataset, "train")
-    check_tendons(model, metadata["n_tendons"], str(Path(dataset) / "dataset.json"))
-    support = Support(robot_limits(metadata), settings.max_total_pull)
-    splits = {"test": load_split(dataset, "test")[0]}
+    metadata = read_dataset_metadata(dataset)
+    names = ["train", "test"]
     if metadata.get("split", {}).get("offgrid", 0) > 0:
-        splits["offgrid"] = load_split(dataset, "offgrid")[0]
+        names.append("offgrid")
     else:
         log.info("the dataset has no off-grid split: IK on the test split only")
+    loaded, metadata = load_splits(dataset, names)
+    train = loaded.pop("train")
+    check_tendons(model, metadata["n_tendons"], str(Path(dataset) / "dataset.json"))
+    support = Support(robot_limits(metadata), settings.max_total_pull)
+    splits = loaded
     if settings.cases is not None:
         splits = {k: v.subset(np.arange(min(settings.cases, len(v)))) for k, v in splits.items()}
     robot, truth = simulated if simulated is not None else (None, None)

@@ -7,12 +7,13 @@ A density in metres follows from one in the normalised frame by subtracting sum(
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from numba import njit, prange
+from numba import njit
 
 from tdcr_mdn.capture.protocol import displacement_columns
 from tdcr_mdn.errors import TdcrError
@@ -33,6 +34,11 @@ class Normalisation:
 
     def points(self, xyz: np.ndarray) -> np.ndarray:
         return (np.asarray(xyz, dtype=np.float64) - self.centre) / self.scale
+
+    def points_float32(self, xyz: np.ndarray) -> np.ndarray:
+        """:meth:`points` of (N, 3) points as float32 (its values, rounded once), compiled:
+        the training's whole cloud, without the float64 copies."""
+        return _normalised_float32(np.ascontiguousarray(xyz), self.centre, self.scale)
 
     @property
     def log_jacobian(self) -> float:
@@ -107,18 +113,18 @@ class ConfigurationPoints:
     def sample_pack(self, rows: np.ndarray, uniform: np.ndarray) -> np.ndarray:
         """(M, B, P, 3) points: for each of M draws of B configurations ``rows`` (M, B), the
         points at uniform (M, B, P) in [0, 1) along each configuration's cloud, point
-        floor(uniform * count). M draws at once, in parallel, since reading points at random
-        from a cloud of millions is bound by memory latency (numpy's fancy indexing reads
-        one point at a time)."""
+        floor(uniform * count). Compiled: reading points at random from a cloud of millions is
+        bound by memory latency, and a plain loop keeps several reads in flight where numpy's
+        fancy indexing waits for each (a quarter of the time at the paper's scale)."""
         rows = np.ascontiguousarray(rows, np.int64)
         out = np.empty((*uniform.shape, 3), self.points.dtype)
         _gather(self.points, self.start, self.count, rows, np.ascontiguousarray(uniform), out)
         return out
 
 
-@njit(cache=True, parallel=True, boundscheck=False)
+@njit(cache=True, boundscheck=False)
 def _gather(points, start, count, rows, uniform, out):
-    for m in prange(rows.shape[0]):
+    for m in range(rows.shape[0]):
         for b in range(rows.shape[1]):
             first, n = start[rows[m, b]], count[rows[m, b]]
             for p in range(uniform.shape[2]):
@@ -157,6 +163,15 @@ def load_split(folder: str | Path, split: str | None) -> tuple[ConfigurationPoin
     the file (and column and row) for an unreadable, empty or mis-shaped dataset, a repeated
     config_id, a number that is not finite, or a split without configurations (a dataset
     without an off-grid set has no "offgrid")."""
+    splits, metadata = load_splits(folder, [split])
+    return splits[split], metadata
+
+
+def load_splits(
+    folder: str | Path, splits: Sequence[str | None]
+) -> tuple[dict[str | None, ConfigurationPoints], dict]:
+    """:func:`load_split` for several splits from one read of the dataset: {split: its
+    configurations and points}, and the metadata. Each split's points are its own array."""
     folder = Path(folder)
     configurations, points, metadata = read_dataset(folder)
     n = metadata.get("n_tendons")
@@ -183,33 +198,69 @@ def load_split(folder: str | Path, split: str | None) -> tuple[ConfigurationPoin
         row = int(np.argmax(repeated))
         raise TdcrError(f"{config_file}: row {row}: config_id {config_ids[row]} is repeated")
     point_ids = _integer_column(points, "config_id", points_file)
-    chosen = np.ones(len(configurations), bool)
-    if split is not None:
-        chosen = (configurations["split"] == split).to_numpy()
-    if not chosen.any():
-        raise TdcrError(f"{folder}: no configuration in split {split!r}")
-    keep = np.isin(point_ids, config_ids[chosen])
-    if not keep.any():
-        raise TdcrError(f"{folder}: the {split or 'whole'} split has no points")
-    order = np.flatnonzero(keep)[np.argsort(point_ids[keep], kind="stable")]
-    ids, start, count = np.unique(point_ids[order], return_index=True, return_counts=True)
+    # the points grouped by configuration, in their order within each (ingestion writes them
+    # grouped already, and then nothing moves)
+    if len(point_ids) > 1 and np.any(point_ids[1:] < point_ids[:-1]):
+        order = np.argsort(point_ids, kind="stable")
+        point_ids, xyz = point_ids[order], xyz[order]
+    first = np.flatnonzero(np.r_[True, point_ids[1:] != point_ids[:-1]]) if len(point_ids) else []
+    ids = point_ids[first]
+    counts = np.diff(np.r_[first, len(point_ids)]).astype(np.int64)
     row_of = pd.Series(np.arange(len(config_ids)), index=config_ids)
-    data = ConfigurationPoints(
-        config_ids=ids,
-        displacements=displacements[row_of.loc[ids].to_numpy()],
-        points=np.ascontiguousarray(xyz[order]),
-        start=start.astype(np.int64),
-        count=count.astype(np.int64),
-    )
-    return data, metadata
+    loaded = {}
+    for split in splits:
+        chosen = np.ones(len(configurations), bool)
+        if split is not None:
+            chosen = (configurations["split"] == split).to_numpy()
+        if not chosen.any():
+            raise TdcrError(f"{folder}: no configuration in split {split!r}")
+        present = np.isin(ids, config_ids[chosen])
+        if not present.any():
+            raise TdcrError(f"{folder}: the {split or 'whole'} split has no points")
+        count = counts[present]
+        loaded[split] = ConfigurationPoints(
+            config_ids=ids[present],
+            displacements=displacements[row_of.loc[ids[present]].to_numpy()],
+            points=np.ascontiguousarray(xyz[np.repeat(present, counts)]),
+            start=np.r_[0, np.cumsum(count)[:-1]].astype(np.int64),
+            count=count,
+        )
+    return loaded, metadata
 
 
 def fit_normalisation(data: ConfigurationPoints, limits: np.ndarray) -> Normalisation:
-    xyz = data.points.astype(np.float64)
-    scale = xyz.std(axis=0)
+    """Centre and per-axis scale (standard deviation) of every point of ``data``, m."""
+    centre, scale = _moments(data.points)
     if np.any(scale <= 0) or not np.all(np.isfinite(scale)):
         raise TdcrError("the training points have no spread on some axis: cannot normalise")
-    return Normalisation(np.asarray(limits, dtype=float), xyz.mean(axis=0), scale)
+    return Normalisation(np.asarray(limits, dtype=float), centre, scale)
+
+
+@njit(cache=True, boundscheck=False)
+def _moments(points):
+    """(mean, standard deviation) per axis of (N, 3) points, in float64, in two passes (the
+    mean, then the squared deviations from it: as numpy's std, without its float64 copy)."""
+    n = points.shape[0]
+    total = np.zeros(3)
+    for i in range(n):
+        for j in range(3):
+            total[j] += points[i, j]
+    mean = total / n
+    squares = np.zeros(3)
+    for i in range(n):
+        for j in range(3):
+            d = points[i, j] - mean[j]
+            squares[j] += d * d
+    return mean, np.sqrt(squares / n)
+
+
+@njit(cache=True, boundscheck=False)
+def _normalised_float32(points, centre, scale):
+    out = np.empty(points.shape, np.float32)
+    for i in range(points.shape[0]):
+        for j in range(3):
+            out[i, j] = (np.float64(points[i, j]) - centre[j]) / scale[j]
+    return out
 
 
 def robot_limits(metadata: dict) -> np.ndarray:

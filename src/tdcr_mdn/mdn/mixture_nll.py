@@ -31,7 +31,7 @@ import math
 
 import numpy as np
 import torch
-from numba import njit, prange
+from numba import njit
 
 from tdcr_mdn.mdn.fast_network import _exp64
 
@@ -42,21 +42,20 @@ _HALF_LOG_2PI_3 = 1.5 * math.log(2.0 * math.pi)
 _KERNEL_MATH = {"nsz", "arcp", "contract", "reassoc"}
 
 
-@njit(cache=True, parallel=True, fastmath=_KERNEL_MATH, error_model="numpy", boundscheck=False)
+@njit(cache=True, fastmath=_KERNEL_MATH, error_model="numpy", boundscheck=False)
 def _mixture_nll(points, log_weights, means, u, components, gradient, g_log_w, g_means, g_u):
     """Sum of log p over each network's points: out (M,) float64 (NaN where a network's
     parameters are not finite). points (Mp, B, 3, P) with Mp = M (each network its own points)
     or 1 (shared), coordinates first so that the loops over points vectorise; log_weights (M,
     B, K), means (M, B, K, 3), u (M, B, K, 6), float32; components (M,) int64. When
     ``gradient``, g_* (the inputs' shapes, float32) receive the gradient of -sum log p / (B P).
-    The exponentials by :func:`~tdcr_mdn.mdn.fast_network._exp64`; the networks on numba's
-    threads (numba.set_num_threads)."""
+    The exponentials by :func:`~tdcr_mdn.mdn.fast_network._exp64`."""
     n_models, n_batch, n_components = log_weights.shape
     n_points = points.shape[3]
     point_stride = 0 if points.shape[0] == 1 else 1  # shared points: network 0's
     scale = 1.0 / (n_batch * n_points)
     out = np.zeros(n_models)
-    for m in prange(n_models):
+    for m in range(n_models):
         level_flat = np.empty(n_components * n_points)
         level = level_flat.reshape((n_components, n_points))
         bits = np.empty(n_components * n_points, np.int64)

@@ -218,18 +218,20 @@ def run_calibration(
     from tdcr_mdn.figures.calibration import plot_reliability
     from tdcr_mdn.ingest.dataset import read_dataset_metadata
     from tdcr_mdn.mdn.calibration import calibration
-    from tdcr_mdn.mdn.data import load_split
+    from tdcr_mdn.mdn.data import load_splits
     from tdcr_mdn.mdn.trained import check_tendons
 
     log = log or logging.getLogger(__name__)
     metadata = read_dataset_metadata(dataset)
     check_tendons(model, metadata["n_tendons"], str(Path(dataset) / "dataset.json"))
     splits = {}
+    present = [name for name in ("test", "offgrid") if metadata["split"].get(name)]
+    loaded, _ = load_splits(dataset, present)
     for index, name in enumerate(("test", "offgrid")):
-        if not metadata["split"].get(name):
+        if name not in loaded:
             log.info("split %s: no configurations in this dataset, left out", name)
             continue
-        data, _ = load_split(dataset, name)
+        data = loaded[name]
         rng = np.random.default_rng([settings.seed, 0xCA1, index])
         splits[name] = calibration(
             model, data, rng, settings.samples, settings.points_per_configuration

@@ -25,7 +25,6 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-import numba
 import numpy as np
 import torch
 
@@ -103,9 +102,7 @@ def _check_pack(settings: Sequence[TrainSettings]) -> None:
     for name in PACK_SHARED:
         values = {getattr(s, name) for s in settings}
         if len(values) > 1:
-            raise TdcrError(
-                f"the networks of one pack must share {name}; got {sorted(values, key=str)}"
-            )
+            raise TdcrError(f"the networks of one pack must share {name}; got {sorted(values)}")
     keys = [(s.components, s.seed) for s in settings]
     if len(set(keys)) < len(keys):
         raise TdcrError(f"a pack trains each (K, seed) once; got {keys}")
@@ -126,7 +123,6 @@ def train_models(
     log = log or logging.getLogger(__name__)
     _check_pack(settings)
     torch.set_num_threads(max(1, threads))
-    numba.set_num_threads(min(max(1, threads), numba.config.NUMBA_NUM_THREADS))
     first = settings[0]
     training, validation = split_training(data, first)
     normalisation = fit_normalisation(training, limits)
@@ -142,7 +138,7 @@ def train_models(
     scaled = ConfigurationPoints(
         training.config_ids,
         training.displacements,
-        normalisation.points(training.points).astype(np.float32),
+        normalisation.points_float32(training.points),
         training.start,
         training.count,
     )
