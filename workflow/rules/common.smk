@@ -1,23 +1,17 @@
 # Shared by every stage: config validation at start-up, paths, and the robot spec.
 
+# Every job re-reads the workflow in a process of its own, so the checks that need the
+# libraries (the robot, the simulated rig, the stages' settings: torch, meshes, seconds of work)
+# run once, in the main process (check_start_up); the rest here stays cheap.
+
 import sys
 from pathlib import Path
 
-import numpy as np
 from snakemake.exceptions import WorkflowError
 from snakemake.utils import min_version
 
-from tdcr_mdn.capture.protocol import offgrid_from_config
-from tdcr_mdn.capture.simulate import SimulationSettings
 from tdcr_mdn.errors import TdcrError
-from tdcr_mdn.ik import IKStageSettings
-from tdcr_mdn.ingest.dataset import split_configurations
-from tdcr_mdn.mdn.data import validation_split
 from tdcr_mdn.mdn.sweep import components_list, expand_sweep, model_seeds
-from tdcr_mdn.mdn.settings import MAX_STEP_ELEMENTS, TrainSettings
-from tdcr_mdn.planning.config import check_endpoints, environment_from_config
-from tdcr_mdn.planning.stage import PlanningStageSettings
-from tdcr_mdn.robot import CosseratRod, load_robot_spec
 from tdcr_mdn.schema import load_schema, typed_command_line_values, validate
 
 min_version("9.0")
@@ -57,22 +51,14 @@ def _validated_config():
     typed_command_line_values(config, workflow.config_settings.config)
     try:
         checked = validate(config, schema, f"config ({sources})")
-        # fail now, not in the first job: the robot spec, and the simulated rig
-        spec = load_robot_spec(repo_path(checked["robot"]))
-        grid = None
-        if checked["raw"]["source"] == "simulate":
-            grid = SimulationSettings.from_config(checked["simulation"], CosseratRod(spec)).grid
-            # the off-grid draw fails for a support too small (a grid too fine): now, not later
-            offgrid_from_config(spec, grid, checked["simulation"], checked["seed"])
-        elif not Path(checked["raw"]["source"]).is_dir():
+        if checked["raw"]["source"] != "simulate" and not Path(checked["raw"]["source"]).is_dir():
             raise TdcrError(f"raw.source: {checked['raw']['source']} is not a directory")
     except TdcrError as error:
         stop(str(error))
-    return checked, spec, grid
+    return checked
 
 
-checked_config, _spec, _grid = _validated_config()
-config.update(checked_config)
+config.update(_validated_config())
 ROBOT_SPEC = repo_path(config["robot"])
 # the raw directory: simulated into results/raw, or a real rig's recordings used as they are
 SIMULATE = config["raw"]["source"] == "simulate"
@@ -93,11 +79,10 @@ def _recorded_captures():
 # the shards to ingest, and the grid configurations they hold (those split into train and
 # test; the off-grid set is held out of both): simulated, or a recording's
 if SIMULATE:
-    INGEST_SHARDS, N_CONFIGURATIONS = SHARDS, len(_grid)
+    INGEST_SHARDS = SHARDS
 else:
     _captures = _recorded_captures()
     INGEST_SHARDS = sorted(int(s) for s in _captures["shard"].unique())
-    N_CONFIGURATIONS = _captures.loc[_captures["set"] == "grid", "config_id"].nunique()
 ENV = "../envs/tdcr-mdn.yaml"  # conda env of every rule (relative to workflow/rules/)
 
 
@@ -117,14 +102,35 @@ if PLANNING_MESH is not None:
         stop(f"planning.environment.mesh: {PLANNING_MESH} is not a file")
 
 
-def _check_stage_settings():
-    """What the stages after the sweep would reject, checked now with the libraries' own checks:
-    the dataset's split leaves every set non-empty, every combination of the sweep is valid
-    training settings whose passes fit in memory, the
-    planning environment (the mesh, or the generated cavity) loads with the base in free space,
-    start and goal lie within the tendon limits, and the IK settings hold together."""
+def check_start_up():
+    """What the jobs would reject, checked before any job with the libraries' own checks: the
+    robot spec; the simulated rig (its grid, and an off-grid draw that a support too small
+    would fail); the dataset's split leaves every set non-empty; every combination of the sweep
+    is valid training settings whose passes fit in memory; the planning environment (the mesh,
+    or the generated cavity) loads with the base in free space; start and goal lie within the
+    tendon limits; and the IK settings hold together."""
+    import numpy as np
+
+    from tdcr_mdn.capture.protocol import offgrid_from_config
+    from tdcr_mdn.capture.simulate import SimulationSettings
+    from tdcr_mdn.ik import IKStageSettings
+    from tdcr_mdn.ingest.dataset import split_configurations
+    from tdcr_mdn.mdn.data import validation_split
+    from tdcr_mdn.mdn.settings import MAX_STEP_ELEMENTS, TrainSettings
+    from tdcr_mdn.planning.config import check_endpoints, environment_from_config
+    from tdcr_mdn.planning.stage import PlanningStageSettings
+    from tdcr_mdn.robot import CosseratRod, load_robot_spec
+
+    spec = load_robot_spec(ROBOT_SPEC)
+    if SIMULATE:
+        grid = SimulationSettings.from_config(config["simulation"], CosseratRod(spec)).grid
+        offgrid_from_config(spec, grid, config["simulation"], config["seed"])
+        n_configurations = len(grid)
+    else:
+        captures = _recorded_captures()
+        n_configurations = captures.loc[captures["set"] == "grid", "config_id"].nunique()
     split = split_configurations(
-        np.arange(N_CONFIGURATIONS), config["ingest"]["test_fraction"], config["seed"]
+        np.arange(n_configurations), config["ingest"]["test_fraction"], config["seed"]
     )
     n_train = int(np.count_nonzero(split == "train"))
     for name, settings in SWEEP.items():
@@ -147,12 +153,13 @@ def _check_stage_settings():
     planning = config["planning"]
     environment_from_config(planning, PLANNING_MESH)
     support_cap = config["simulation"]["grid"]["max_total_pull"]
-    check_endpoints(planning, _spec.displacement_limits, support_cap)
+    check_endpoints(planning, spec.displacement_limits, support_cap)
     PlanningStageSettings.from_config(planning, config["seed"], support_cap)
     IKStageSettings.from_config(config["ik"], config["seed"], support_cap)
 
 
-try:
-    _check_stage_settings()
-except TdcrError as error:
-    stop(str(error))
+if workflow.is_main_process:
+    try:
+        check_start_up()
+    except TdcrError as error:
+        stop(str(error))

@@ -11,7 +11,7 @@ import pandas as pd
 
 from tdcr_mdn.figures import plt
 from tdcr_mdn.mdn.data import ConfigurationPoints
-from tdcr_mdn.mdn.model import eq7_loss
+from tdcr_mdn.mdn.nll import eq7_loss
 from tdcr_mdn.mdn.trained import TrainedModel
 
 METHOD_NAMES = {

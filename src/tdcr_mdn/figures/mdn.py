@@ -9,7 +9,7 @@ import numpy as np
 
 from tdcr_mdn.figures import plt
 from tdcr_mdn.mdn.data import ConfigurationPoints
-from tdcr_mdn.mdn.model import EQ7_OFFSET_NATS, eq7_loss
+from tdcr_mdn.mdn.nll import EQ7_OFFSET_NATS, eq7_loss
 from tdcr_mdn.mdn.trained import TrainedModel
 
 

@@ -26,7 +26,7 @@ from tdcr_mdn.ik.baselines import (
 from tdcr_mdn.ik.solver import IKSettings, LikelihoodIK
 from tdcr_mdn.ik.support import Support
 from tdcr_mdn.mdn.data import ConfigurationPoints
-from tdcr_mdn.mdn.model import eq7_loss
+from tdcr_mdn.mdn.nll import eq7_loss
 from tdcr_mdn.mdn.trained import TrainedModel
 from tdcr_mdn.parallel import fork_map
 

@@ -16,7 +16,7 @@ from numba import njit
 # compiled into these kernels: numba's cache (cache=True) does not notice a change to it in
 # fast_network.py, so delete src/tdcr_mdn/ik/__pycache__/mixture.* after editing _exp64
 from tdcr_mdn.mdn.fast_network import _exp64
-from tdcr_mdn.mdn.model import LOG_2PI
+from tdcr_mdn.mdn.nll import LOG_2PI
 
 # points per block of the loops below: their (K, block) scratch stays in the L1/L2 cache
 BLOCK = 256

@@ -16,7 +16,7 @@ from typing import Any
 
 from tdcr_mdn.io import atomic_file
 from tdcr_mdn.mdn.data import ConfigurationPoints, robot_limits
-from tdcr_mdn.mdn.model import eq7_loss
+from tdcr_mdn.mdn.nll import eq7_loss
 from tdcr_mdn.mdn.settings import TrainSettings
 from tdcr_mdn.mdn.sweep import choose_model
 from tdcr_mdn.mdn.train import dataset_nll, split_training, train_models, weight_statistics

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from tdcr_mdn.errors import TdcrError
-from tdcr_mdn.mdn.model import eq7_loss
+from tdcr_mdn.mdn.nll import eq7_loss
 from tdcr_mdn.mdn.settings import TrainSettings
 
 SETTINGS = [

@@ -7,7 +7,7 @@ carved from the training configurations (never the test set) decides early stopp
 best epoch's weights are kept. The model's ``seed`` feeds its initialisation and batching, the
 ``validation_seed`` the validation split, so that the seeds of a sweep share one validation set
 and their validation NLLs compare. Every NLL reported is the exact one, in nats per point with
-points in metres (the paper's Eq. 7 convention: :func:`tdcr_mdn.mdn.model.eq7_loss`).
+points in metres (the paper's Eq. 7 convention: :func:`tdcr_mdn.mdn.nll.eq7_loss`).
 
 :func:`train_models` trains a pack of networks (the seeds and K of one sweep combination)
 together, as one batched computation (:mod:`tdcr_mdn.mdn.pack`, the loss and its gradient
