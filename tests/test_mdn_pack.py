@@ -87,8 +87,11 @@ def test_a_pack_is_its_networks_and_its_adam_is_torchs():
     # Adam, network m at its own step size, five steps, against torch's on each network alone
     rates = torch.tensor([1e-2, 3e-3, 5e-2], dtype=torch.float64)
     adam = PackAdam(pack)
-    alone = [torch.optim.Adam(net.parameters(), lr=float(r)) for net, r in zip(networks, rates)]
-    for step in range(5):
+    alone = [
+        torch.optim.Adam(net.parameters(), lr=float(r))
+        for net, r in zip(networks, rates, strict=True)
+    ]
+    for _ in range(5):
         target = torch.randn(3, 4, 3)
         loss = sum(((pack.forward(x)[1][m, :, 0] - target[m]) ** 2).sum() for m in range(3))
         loss.backward()

@@ -3,7 +3,6 @@
 - :mod:`~tdcr_mdn.ik.solver`: the settings, the objective (compiled, or torch's reference
   path) and the SLSQP solve (:class:`LikelihoodIK`);
 - :mod:`~tdcr_mdn.ik.support`: the data's support the answers stay in (:class:`Support`);
-- :mod:`~tdcr_mdn.ik.mixture`: the mixture's density and its gradient, compiled;
 - :mod:`~tdcr_mdn.ik.baselines`: the nearest training configuration, the simulated robot and
   its tip-only IK, Chamfer and geometric errors;
 - :mod:`~tdcr_mdn.ik.evaluation`: the evaluation over a split, its summaries, the timing of

@@ -7,7 +7,7 @@ minimise the mean NLL of X under the learned GMM(d):
     d* = argmin_d  -(1/N) sum_i log p(x_i | d)     s.t.  d in the data's support.
 
 SLSQP (scipy) works in the network's scaled inputs z in [-1, 1]^M (d is affine in z), with the
-objective's exact gradient: the mixture's part in closed form (:mod:`tdcr_mdn.ik.mixture`,
+objective's exact gradient: the mixture's part in closed form (:mod:`tdcr_mdn.mdn.mixture_nll`,
 compiled), chained through the network's input gradient, the hand-derived backward pass of
 the compiled float64 network (:class:`tdcr_mdn.mdn.fast_network.FastNetwork`): tens of microseconds
 an evaluation. ``IKSettings.reference`` (``ik.reference``, ``tdcr-mdn ik --reference``) takes
@@ -31,10 +31,10 @@ import torch
 from scipy.optimize import minimize
 
 from tdcr_mdn.errors import TdcrError
-from tdcr_mdn.ik.mixture import _mixture_mean_nll, _mixture_mean_nll_gradient
 from tdcr_mdn.ik.support import Support
 from tdcr_mdn.ingest.clouds import check_cloud
 from tdcr_mdn.mdn.fast_network import FastNetwork
+from tdcr_mdn.mdn.mixture_nll import mixture_mean_nll, mixture_mean_nll_gradient
 from tdcr_mdn.mdn.trained import TrainedModel
 
 
@@ -183,7 +183,7 @@ class LikelihoodIK:
         out = np.empty(len(z))
         points = np.ascontiguousarray(points, dtype=np.float64)
         weights = np.ones(len(points)) if weights is None else weights
-        _mixture_mean_nll(points, weights, *self._mixtures(z), out)
+        mixture_mean_nll(points, weights, *self._mixtures(z), out)
         return out + self._log_jacobian
 
     def nll(self, displacements: np.ndarray, points: np.ndarray) -> float:
@@ -205,7 +205,7 @@ class LikelihoodIK:
             return self._reference_objective(z, points, weights)
         log_w, means, u = self._fast.forward(np.ascontiguousarray(z, dtype=np.float64))
         g_log_w, g_means, g_u = np.empty_like(log_w), np.empty_like(means), np.empty_like(u)
-        value = _mixture_mean_nll_gradient(points, weights, log_w, means, u, g_log_w, g_means, g_u)
+        value = mixture_mean_nll_gradient(points, weights, log_w, means, u, g_log_w, g_means, g_u)
         return self._log_jacobian + value, self._fast.input_gradient(g_log_w, g_means, g_u)
 
     def _reference_objective(
@@ -218,7 +218,7 @@ class LikelihoodIK:
             np.ascontiguousarray(t.detach().numpy()[0]) for t in (log_w_t, means_t, u_t)
         )
         g_log_w, g_means, g_u = np.empty_like(log_w), np.empty_like(means), np.empty_like(u)
-        value = self._log_jacobian + _mixture_mean_nll_gradient(
+        value = self._log_jacobian + mixture_mean_nll_gradient(
             points, weights, log_w, means, u, g_log_w, g_means, g_u
         )
         # outputs that do not depend on z (a fixed weight, say) have no graph to go through
