@@ -93,6 +93,32 @@ def tracking_server(tmp_path):
         yield uri
 
 
+# snakemake with its SLURM executor checking the jobs (sacct) every POLL_S seconds. The plugin
+# waits 10 s longer after each check that finds no job finished (up to 3 minutes, to spare a
+# busy slurmctld): a job of the small config, seconds of work, was seen done 36 s after it was
+# submitted, and the 17 jobs one after another on the critical path made the test a 10-minute
+# wait. Only this interval differs from the `snakemake` command: the profile, sbatch, sacct and
+# each job's own `python -m snakemake` are as at a site.
+POLL_S = 2
+SNAKEMAKE_POLLING = f"""
+import inspect, sys
+from snakemake.cli import main
+from snakemake_executor_plugin_slurm import Executor
+
+checks = Executor.check_active_jobs
+assert inspect.isasyncgenfunction(checks), "the SLURM plugin's status check changed"
+
+async def check_active_jobs(self, active_jobs):
+    async for job in checks(self, active_jobs):
+        yield job
+    self.next_seconds_between_status_checks = {POLL_S}
+
+Executor.check_active_jobs = check_active_jobs
+sys.argv[0] = "snakemake"
+sys.exit(main())
+"""
+
+
 def site_profile(folder: Path, account: str) -> Path:
     """The shipped SLURM profile with the one edit its comments ask of a site: the account."""
     profile = yaml.safe_load(PROFILE.read_text())
@@ -108,7 +134,9 @@ def test_the_small_config_runs_end_to_end_on_slurm(tmp_path, cluster, tracking_s
     workdir = tmp_path / "work"
     env = os.environ | {"SLURM_CONF": str(cluster), "MLFLOW_TRACKING_URI": tracking_server}
     command = [
-        str(Path(sys.executable).with_name("snakemake")),
+        sys.executable,
+        "-c",
+        SNAKEMAKE_POLLING,
         "-s",
         str(REPO / "Snakefile"),
         "-d",
@@ -118,7 +146,7 @@ def test_the_small_config_runs_end_to_end_on_slurm(tmp_path, cluster, tracking_s
         "--configfile",
         str(REPO / "config" / "small.yaml"),
         "--slurm-init-seconds-before-status-checks",
-        "2",
+        str(POLL_S),
         "--slurm-keep-successful-logs",
         "--jobs",
         "4",
