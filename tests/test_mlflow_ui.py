@@ -36,11 +36,12 @@ if MISSING and not os.environ.get("CI"):
     )
 
 
-@pytest.fixture
-def store(tmp_path):
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
     """A tracking store as the pipeline leaves it: the experiment tagged as rule mlflow_parent
     tags it, the reproduction's run with a figure, a child run with metrics and its MLflow
-    model, registered as the chosen one."""
+    model, registered as the chosen one. Built once for the module: both tests only read it."""
+    tmp_path = tmp_path_factory.mktemp("store")
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     tracker = Tracker(uri, "tdcr-mdn-reproduction", artifact_root=tmp_path / "artifacts")
     tracker.set_experiment_kind()
@@ -64,9 +65,11 @@ def store(tmp_path):
     return uri, tracker.experiment_id, parent
 
 
-@pytest.fixture
-def server(store, tmp_path):
+@pytest.fixture(scope="module")
+def server(store, tmp_path_factory):
+    """`mlflow ui` on the store, started once for the module (seconds)."""
     uri, experiment_id, run_id = store
+    tmp_path = tmp_path_factory.mktemp("ui")
     command = ["ui", "--backend-store-uri", uri]  # as the README starts it
     with mlflow_process(command, tmp_path / "mlflow-ui.log", cwd=tmp_path) as base:
         yield base, experiment_id, run_id
