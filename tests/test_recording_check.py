@@ -9,6 +9,7 @@ import re
 import sqlite3
 import struct
 import subprocess
+import sys
 from pathlib import Path
 
 import lz4.frame
@@ -69,11 +70,15 @@ def _index_pos(data: bytes) -> int:
 CORRUPTIONS = {
     "16 bytes flipped in a chunk's data": (
         lambda d: flip(d, (_chunks(d)[2][2] + _chunks(d)[2][3]) // 2, 16),
-        r"depth frames delivered; the file is damaged: .*chunk 2 at byte \d+: its lz4 data",
+        r"corrupt ROS bag: chunk 2 at byte \d+: its lz4 data do not decode",
     ),
     "4 KB flipped in a chunk's data": (
         lambda d: flip(d, _chunks(d)[3][2] + 100, 4096),
-        r"depth frames delivered; the file is damaged: .*chunk 3 at byte \d+",
+        r"corrupt ROS bag: chunk 3 at byte \d+",
+    ),
+    "one byte flipped in the first frame's chunk (librealsense crashed on it)": (
+        lambda d: flip(d, _chunks(d)[1][2] + 30, 1),
+        r"corrupt ROS bag: chunk 1 at byte \d+: its lz4 data do not decode",
     ),
     "a chunk's record header flipped": (
         lambda d: flip(d, _chunks(d)[2][0], 4),
@@ -148,6 +153,44 @@ def test_a_corrupt_recording_fails_fast_with_one_line(case, chunked_bag, tmp_pat
     assert len(lines) == 1 and lines[0].startswith(f"tdcr-mdn: error: {path}: "), proc.stderr
     assert re.search(message, lines[0]), lines[0]
     assert not out.exists() and proc.stdout == ""
+
+
+FLIP_EVERY_CHUNK = """
+import sys
+from tdcr_mdn.capture.playback import read_depth_frames
+from tdcr_mdn.errors import TdcrError
+for path in sys.argv[1:]:
+    try:
+        print(path, "read", len(list(read_depth_frames(path))), "frames", flush=True)
+    except TdcrError as error:
+        print(str(error).replace("\\n", " | "), flush=True)
+"""
+
+
+def test_a_byte_flipped_in_any_chunk_is_refused_before_librealsense(chunked_bag, tmp_path):
+    """One byte flipped at the start, middle and end of every chunk's data: each file is refused
+    by the check before playback, naming the chunk, and librealsense (whose LZ4 reader dies with
+    SIGSEGV on some) never reads it. All files are read in one child process: a crash fails the
+    test instead of the suite."""
+    chunks = _chunks(chunked_bag)
+    paths, wanted = [], []
+    for k, (_, _, start, end) in enumerate(chunks):
+        for at in (start, (start + end) // 2, end - 1):
+            path = tmp_path / f"chunk{k}_at{at}.bag"
+            path.write_bytes(flip(chunked_bag, at, 1))
+            paths.append(str(path))
+            wanted.append(rf"^{re.escape(str(path))}: corrupt ROS bag: chunk {k} at byte \d+: ")
+    proc = subprocess.run(
+        [sys.executable, "-c", FLIP_EVERY_CHUNK, *paths],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, f"rc {proc.returncode}: {proc.stdout[-500:]}{proc.stderr[-500:]}"
+    lines = proc.stdout.splitlines()
+    assert len(lines) == len(paths) == 3 * len(chunks)
+    for line, pattern in zip(lines, wanted, strict=True):
+        assert re.search(pattern, line), line
 
 
 @pytest.fixture(scope="module")

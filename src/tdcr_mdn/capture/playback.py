@@ -15,7 +15,11 @@ from pathlib import Path
 import numpy as np
 
 from tdcr_mdn.capture.realsense import RECORDING_SUFFIXES, DepthFrame, StreamIntrinsics
-from tdcr_mdn.capture.recording import check_recording, locate_fault, missing_frames_message
+from tdcr_mdn.capture.recording import (
+    check_before_playback,
+    locate_fault,
+    missing_frames_message,
+)
 from tdcr_mdn.capture.rosbag1 import NS
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.native import import_pyrealsense2
@@ -94,10 +98,11 @@ def _exit_with(line: str) -> None:
 
 def read_depth_frames(path: str | os.PathLike[str]) -> Iterator[DepthFrame]:
     """Every depth frame of a .bag or .db3 via pyrealsense2 playback, not real time (works with
-    or without a colour stream), in order. The container is checked first
-    (:func:`tdcr_mdn.capture.recording.check_recording`) and the frames delivered are counted
-    against its index: a corrupt file or a lost frame raises TdcrError naming the file and
-    where, never a shorter read; a librealsense call that hangs ends the process (status 2)."""
+    or without a colour stream), in order. The container is checked first, every chunk of a
+    ROS bag decompressed (:func:`tdcr_mdn.capture.recording.check_before_playback`), and the
+    frames delivered are counted against its index: a corrupt file or a lost frame raises
+    TdcrError naming the file and where, never a shorter read; a librealsense call that hangs
+    ends the process (status 2)."""
     path = Path(path)
     if not path.is_file():
         raise TdcrError(f"{path}: no such recording")
@@ -106,7 +111,7 @@ def read_depth_frames(path: str | os.PathLike[str]) -> Iterator[DepthFrame]:
             f"{path}: a RealSense recording ends in .bag (librealsense up to 2.57) or .db3 "
             "(2.58 and later)"
         )
-    index = check_recording(path)
+    index = check_before_playback(path)
     if not index.depth_topics:
         raise TdcrError(
             f"{path}: the {index.kind} holds no depth stream (no "

@@ -10,9 +10,11 @@ docstring) and the rosbag2 SQLite (.db3) that pyrealsense2 >= 2.58 records
 record headers and the index (magic, bag header, index section, every chunk's header and the
 index records after it, their counts against the chunk-info records), not the chunks' data; for
 a .db3 it runs SQLite's ``quick_check``. It catches truncation and corrupt headers, which make
-librealsense spin forever inside ``pipeline.start()``. :func:`locate_fault` is the thorough pass
-(every chunk decompressed, its LZ4 content checksum verified, every index entry followed), run
-only when playback came up short, to say where the file is damaged.
+librealsense spin forever inside ``pipeline.start()``. :func:`check_before_playback` adds the
+thorough pass for a ROS bag (every chunk decompressed, its LZ4 content checksum verified, every
+record and index entry followed): librealsense's own LZ4 reader ends the process with SIGSEGV on
+some damaged chunks, so no damaged chunk may reach it. :func:`locate_fault` runs the same passes
+to say where a file is damaged, when playback came up short or hung.
 """
 
 from __future__ import annotations
@@ -44,6 +46,22 @@ def check_recording(path: str | Path) -> RecordingIndex:
         return check_sqlite(path)
     what = "an empty file" if not head else "neither a ROS bag 2.0 nor a rosbag2 SQLite file"
     raise TdcrError(f"{path}: not a readable RealSense recording ({what})")
+
+
+def check_before_playback(path: str | Path) -> RecordingIndex:
+    """The check a recording passes before librealsense reads it: :func:`check_recording`, then,
+    for a ROS bag, every chunk decompressed (LZ4 content checksums verified) and its records
+    followed; raises TdcrError naming the file and the chunk at fault. Costs one extra read of
+    the file (LZ4 decodes at GB/s)."""
+    path = Path(path)
+    index = check_recording(path)
+    if index.kind == "ROS bag":
+        try:
+            with RosBag1Reader(path) as bag:
+                bag.read_chunks(None)
+        except OSError as error:
+            raise TdcrError(f"{path}: cannot read the recording ({error.strerror})") from None
+    return index
 
 
 def locate_fault(path: str | Path) -> str | None:
