@@ -245,6 +245,9 @@ def _bad_db3(case: str, sdk_db3: Path, path: Path) -> None:
         path.write_bytes(data[: len(data) // 2])
     elif case == "pages flipped":
         path.write_bytes(flip(data, 4096 + 16, 64))
+    elif case == "a byte flipped in the schema":
+        # SQLite's message quotes the damaged name, bytes that are not UTF-8
+        path.write_bytes(flip(data, data.index(b"timestamp_idx") + 5, 1))
     elif case == "empty":
         path.write_bytes(b"")
     elif case == "text":
@@ -273,6 +276,9 @@ def _bad_db3(case: str, sdk_db3: Path, path: Path) -> None:
 BAD_DB3 = {
     "truncated": r"corrupt rosbag2 SQLite: ",
     "pages flipped": r"corrupt rosbag2 SQLite: ",
+    "a byte flipped in the schema": (
+        r"corrupt rosbag2 SQLite: malformed database schema \(times\\x8bamp_idx\)"
+    ),
     "empty": r"not a readable RealSense recording \(an empty file\)",
     "text": r"not a readable RealSense recording \(neither a ROS bag 2\.0 nor a rosbag2 SQLite",
     "another SQLite database": r"not a RealSense recording: an SQLite file without rosbag2's",

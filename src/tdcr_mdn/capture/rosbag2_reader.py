@@ -24,9 +24,17 @@ SQLITE_MAGIC = b"SQLite format 3\x00"
 _SQLITE_KIND = "rosbag2 SQLite"
 
 
+def _text(value: bytes) -> str:
+    """SQLite text as str; bytes that are not UTF-8 (a damaged page) are shown escaped rather
+    than raising UnicodeDecodeError, so the damage is reported as such."""
+    return value.decode("utf-8", "backslashreplace")
+
+
 def _connect(path: Path) -> contextlib.closing[sqlite3.Connection]:
     """A read-only connection, closed at the end of the ``with`` block."""
-    return contextlib.closing(sqlite3.connect(f"{path.absolute().as_uri()}?mode=ro", uri=True))
+    con = sqlite3.connect(f"{path.absolute().as_uri()}?mode=ro", uri=True)
+    con.text_factory = _text
+    return contextlib.closing(con)
 
 
 def check_sqlite(path: Path) -> RecordingIndex:
@@ -53,6 +61,10 @@ def check_sqlite(path: Path) -> RecordingIndex:
             )
     except sqlite3.Error as error:
         raise corrupt_recording(path, _SQLITE_KIND, str(error)) from None
+    except UnicodeDecodeError as error:
+        # SQLite's own error message quoting damaged bytes (e.g. a flipped byte in a schema
+        # name), which Python's sqlite3 fails to decode: the message, its bytes escaped.
+        raise corrupt_recording(path, _SQLITE_KIND, _text(error.object)) from None
     check_realsense_topics(path, _SQLITE_KIND, list(counts))
     depth = {t: n for t, n in counts.items() if DEPTH_IMAGE.match(t)}
     return RecordingIndex(path, _SQLITE_KIND, depth)
