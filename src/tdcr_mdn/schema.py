@@ -30,7 +30,30 @@ from tdcr_mdn.errors import TdcrError
 
 
 class _Loader(yaml.SafeLoader):
-    """SafeLoader that reads YAML 1.2 floats: PyYAML (YAML 1.1) takes ``9.1e7`` for a string."""
+    """SafeLoader that reads YAML 1.2 floats (PyYAML, YAML 1.1, takes ``9.1e7`` for a string)
+    and refuses a key given twice in one mapping (PyYAML keeps the last one silently, so a
+    camera or a setting written twice would be dropped without a word)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        if isinstance(node, yaml.MappingNode):
+            first_line: dict[Any, int] = {}
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    continue  # "<<": merged keys may be overridden, as YAML allows
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    line = first_line.get(key)
+                except TypeError:
+                    continue  # an unhashable key: SafeLoader's own error follows
+                if line is not None:
+                    raise yaml.constructor.ConstructorError(
+                        None,
+                        None,
+                        f"key {key!r} appears twice in one mapping (first on line {line})",
+                        key_node.start_mark,
+                    )
+                first_line[key] = key_node.start_mark.line + 1
+        return super().construct_mapping(node, deep=deep)
 
 
 _Loader.add_implicit_resolver(

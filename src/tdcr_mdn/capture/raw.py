@@ -70,8 +70,35 @@ def write_cameras_yaml(path: str | Path, cameras: list[CameraRecord]) -> None:
     write_text(path, text)
 
 
+def _check_rig_consistent(path: Path, records: list[CameraRecord]) -> None:
+    """TdcrError naming cameras.yaml and the key where two cameras share a serial, or where one
+    recording (the same file, by any path) stands for two cameras or two shards: each camera
+    records each shard to a file of its own, so a shared one would merge one camera's points
+    as if two had seen them (a mirrored second robot). A name given twice is refused by the
+    YAML loader."""
+    serials: dict[str, str] = {}
+    files: dict[tuple[int, int], str] = {}  # (device, inode) -> the key that names the file
+    for record in records:
+        if record.serial in serials:
+            raise TdcrError(
+                f"{path}: cameras.{record.name}.serial: {record.serial!r} is also "
+                f"cameras.{serials[record.serial]}'s serial (one serial per camera)"
+            )
+        serials[record.serial] = record.name
+        for shard, bag in sorted(record.bags.items()):
+            key = f"cameras.{record.name}.bags.{shard}"
+            stat = (path.parent / bag).stat()
+            first = files.setdefault((stat.st_dev, stat.st_ino), key)
+            if first != key:
+                raise TdcrError(
+                    f"{path}: {key}: {bag!r} is the recording of {first} too (each camera "
+                    "records each shard to a file of its own)"
+                )
+
+
 def read_cameras_yaml(path: str | Path) -> list[CameraRecord]:
-    """Cameras of a raw directory, validated (rigid transforms, bags that exist)."""
+    """Cameras of a raw directory, validated (rigid transforms, bags that exist, a serial and
+    recordings of its own for each camera)."""
     path = Path(path)
     data = load_yaml(path, "cameras file")
     if (
@@ -118,6 +145,7 @@ def read_cameras_yaml(path: str | Path) -> list[CameraRecord]:
             camera_to_robot=check_rigid(entry["camera_to_robot"], f"{where}.camera_to_robot"),
             intrinsics=intrinsics,
         ))  # fmt: skip
+    _check_rig_consistent(path, records)
     return records
 
 

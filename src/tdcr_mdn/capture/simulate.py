@@ -65,6 +65,9 @@ def camera_placements(cameras: list[Mapping[str, Any]]) -> list[CameraPlacement]
     names = [p.name for p in placements]
     if len(set(names)) != len(names):
         raise TdcrError(f"simulation.cameras: names must be unique, got {names}")
+    serials = [p.serial for p in placements]
+    if len(set(serials)) != len(serials):
+        raise TdcrError(f"simulation.cameras: serials must be unique, got {serials}")
     return placements
 
 
