@@ -1,12 +1,16 @@
 """A trained mixture density network and its model folder.
 
 A model folder is self-contained: ``model.pt`` (weights) and ``model.json`` (architecture,
-normalisation, tendon count and limits, training settings and history).
+normalisation, tendon count and limits, training settings and history, and the SHA-256 of
+model.pt). Loading verifies the weights: the zip's CRCs, their shapes against model.json, that
+they are finite, and the checksum.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import zipfile
 from collections.abc import Sequence
 from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
@@ -118,7 +122,27 @@ def save_model(model: TrainedModel, folder: str | Path) -> None:
     }
     with atomic_folder(folder, MODEL_FILES) as staging:
         torch.save(model.network.state_dict(), staging / "model.pt")
+        meta["weights_sha256"] = _sha256(staging / "model.pt")
         (staging / "model.json").write_text(json.dumps(meta, indent=1) + "\n")
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _check_weights_file(weights: Path) -> None:
+    """TdcrError where model.pt's zip entries fail their CRCs: torch.load does not check them,
+    so a flipped bit in the weights would load as a different model."""
+    try:
+        with zipfile.ZipFile(weights) as archive:
+            bad = archive.testzip()
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as error:
+        raise TdcrError(f"{weights}: not a model's weights ({_one_line(error)})") from None
+    if bad is not None:
+        raise TdcrError(
+            f"{weights}: damaged: the zip's CRC of {bad} does not match its data (the file "
+            "changed after it was written; train the model again or restore the file)"
+        )
 
 
 def _one_line(error: BaseException) -> str:
@@ -183,6 +207,7 @@ def load_model(folder: str | Path) -> TrainedModel:
     network = MixtureDensityNetwork(
         meta["n_tendons"], settings.components, settings.hidden, settings.depth
     )
+    _check_weights_file(weights)
     try:
         state = torch.load(weights, weights_only=True)
     except Exception as error:  # torch raises many kinds for a truncated or foreign file
@@ -197,6 +222,12 @@ def load_model(folder: str | Path) -> TrainedModel:
         ) from None
     if not all(torch.isfinite(p).all() for p in network.parameters()):
         raise TdcrError(f"{weights}: holds weights that are not finite")
+    digest = meta.get("weights_sha256")  # folders written before it was kept have none
+    if digest is not None and digest != _sha256(weights):
+        raise TdcrError(
+            f"{weights}: damaged: its SHA-256 is not {source}'s weights_sha256 (the file "
+            "changed after it was written; train the model again or restore the file)"
+        )
     network.eval()
     return TrainedModel(network, normalisation, settings, meta.get("history", {}), str(source))
 

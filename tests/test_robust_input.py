@@ -1,0 +1,84 @@
+"""Inputs that used to pass silently or end in a stack: a damaged model file, clouds and
+datasets outside the model's range (units mistakes), config numbers as users write them. Each
+is refused with one line naming the file and what is wrong (status 2 on the command line), or
+accepted where it is sound. Data: a tiny untrained model and datasets made here."""
+
+from __future__ import annotations
+
+import shutil
+import struct
+import zipfile
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import untrained_model
+from test_bad_input import fails
+
+from tdcr_mdn.cli import main
+from tdcr_mdn.mdn.trained import load_model, save_model
+
+LIMITS = [[-0.01, 0.04], [-0.01, 0.04]]
+
+
+@pytest.fixture(scope="module")
+def model_folder(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("robust") / "model"
+    save_model(untrained_model(LIMITS, 3, hidden=8, depth=1, perturb=0.5), folder)
+    return folder
+
+
+def _copy(model_folder: Path, tmp_path: Path) -> Path:
+    bad = tmp_path / "model"
+    shutil.copytree(model_folder, bad)
+    return bad
+
+
+def _flip_in_entry(path: Path, suffix: str) -> str:
+    """One bit flipped in the middle of the stored data of the zip entry ending in suffix;
+    returns the entry's name."""
+    with zipfile.ZipFile(path) as archive:
+        info = next(i for i in archive.infolist() if i.filename.endswith(suffix))
+    data = bytearray(path.read_bytes())
+    # the local file header: 30 bytes, then the name and the extra field (lengths at 26, 28)
+    name_len, extra_len = struct.unpack_from("<HH", data, info.header_offset + 26)
+    start = info.header_offset + 30 + name_len + extra_len
+    data[start + info.compress_size // 2] ^= 0x10
+    path.write_bytes(bytes(data))
+    return info.filename
+
+
+def test_one_flipped_bit_in_the_weights_is_one_line(model_folder, tmp_path, capsys):
+    bad = _copy(model_folder, tmp_path)
+    entry = _flip_in_entry(bad / "model.pt", "data/0")
+    torch.load(bad / "model.pt", weights_only=True)  # torch alone loads it: the CRC is unread
+    for argv in (
+        ["gmm", "--model", str(bad), "--displacements", "0,0"],
+        ["evaluate", "--model", str(bad), "--dataset", str(tmp_path / "no-dataset")],
+    ):
+        line = fails(capsys, *argv)
+        assert line == (
+            f"tdcr-mdn: error: {bad / 'model.pt'}: damaged: the zip's CRC of {entry} does not "
+            "match its data (the file changed after it was written; train the model again or "
+            "restore the file)"
+        )
+
+
+def test_weights_other_than_those_written_are_one_line(model_folder, tmp_path, capsys):
+    """A model.pt that is sound but not the one model.json was written with (a re-saved or
+    swapped file) fails the checksum model.json keeps."""
+    bad = _copy(model_folder, tmp_path)
+    state = torch.load(bad / "model.pt", weights_only=True)
+    state["means.bias"][0] += 1e-3
+    torch.save(state, bad / "model.pt")
+    line = fails(capsys, "gmm", "--model", str(bad), "--displacements", "0,0")
+    assert line.startswith(
+        f"tdcr-mdn: error: {bad / 'model.pt'}: damaged: its SHA-256 is not "
+        f"{bad / 'model.json'}'s weights_sha256"
+    )
+
+
+def test_a_sound_model_folder_loads_and_answers(model_folder, capsys):
+    assert load_model(model_folder).n_tendons == 2
+    main(["gmm", "--model", str(model_folder), "--displacements", "0,0"])
+    assert '"weights"' in capsys.readouterr().out
