@@ -46,9 +46,12 @@ include: "workflow/rules/benchmarks.smk"
 
 # the MLflow parent run's status: RUNNING while an invocation works, FINISHED when it succeeds,
 # FAILED when a job fails, KILLED on interrupt; a tracking server or model registry that does
-# not answer ends the invocation before its first job, in one line (tdcr_mdn.workflow)
+# not answer ends the invocation before its first job, in one line, and a parent run that the
+# store no longer holds (results/mlflow.db deleted) is replaced by a new one (tdcr_mdn.workflow)
 onstart:
-    on_start(logger.info, mlflow=config["mlflow"])
+    on_start(
+        logger.info, mlflow=config["mlflow"], config=config, source_folder=workflow.basedir
+    )
 
 
 onsuccess:

@@ -298,6 +298,19 @@ class Tracker:
     def finish(self, run_id: str, status: str = "FINISHED") -> None:
         retry(self.client.set_terminated, run_id, status)
 
+    def has_run(self, run_id: str) -> bool:
+        """Whether the store holds the run, not deleted (a store replaced or removed since
+        the run was made does not)."""
+        from mlflow.exceptions import MlflowException
+
+        try:
+            run = retry(self.client.get_run, run_id)
+        except MlflowException as error:
+            if error.error_code == "RESOURCE_DOES_NOT_EXIST":
+                return False
+            raise
+        return run.info.lifecycle_stage != "deleted"
+
     def status(self, run_id: str) -> str:
         """The run's status: RUNNING, FINISHED, FAILED or KILLED (or SCHEDULED)."""
         return retry(self.client.get_run, run_id).info.status
@@ -358,3 +371,46 @@ class Tracker:
             self.finish(run_id, "FAILED")
             raise
         self.finish(run_id)
+
+
+def start_parent_run(
+    uri: str, experiment: str, config: dict[str, Any], source_folder: str | Path
+) -> dict[str, Any]:
+    """A new parent run of a reproduction in the experiment (made and tagged a
+    model-development one if new), with the git commit of ``source_folder`` and the whole
+    config (params by section, and config.yaml as an artifact); returns what
+    ``results/mlflow/parent_run.json`` holds (tracking_uri, experiment, experiment_id,
+    parent_run_id, git_commit)."""
+    import json
+    import tempfile
+
+    import yaml
+
+    tracker = Tracker(uri, experiment, artifact_root=Path("results/mlflow-artifacts").resolve())
+    tracker.set_experiment_kind()
+    commit = git_commit(source_folder)
+    run_id = tracker.start_run(
+        "reproduction", tags={"tdcr_mdn.kind": "reproduction", **source_tags(commit)}
+    )
+    config = json.loads(json.dumps(dict(config), default=str))
+    tracker.log_params(
+        run_id,
+        {
+            f"{name}.{key}": value
+            for name, values in config.items()
+            if isinstance(values, dict)
+            for key, value in values.items()
+        }
+        | {name: value for name, value in config.items() if not isinstance(value, dict)},
+    )
+    with tempfile.TemporaryDirectory() as folder:
+        written = Path(folder) / "config.yaml"
+        written.write_text(yaml.safe_dump(config, sort_keys=False))
+        tracker.log_artifact(run_id, written)
+    return {
+        "tracking_uri": uri,
+        "experiment": experiment,
+        "experiment_id": tracker.experiment_id,
+        "parent_run_id": run_id,
+        "git_commit": commit,
+    }

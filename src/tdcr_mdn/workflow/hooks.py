@@ -41,17 +41,62 @@ def _record_interrupts() -> None:
         signal.signal(sig, handler)
 
 
-def parent_run(parent_file: Path) -> tuple[Any, str] | None:
-    """(Tracker, parent run id) of this folder's reproduction, None before rule mlflow_parent
-    made one."""
+def _read_parent(parent_file: Path) -> dict[str, Any] | None:
+    """parent_run.json's contents, None where there is none or it is broken (rule
+    mlflow_parent remakes a broken one)."""
     import json
 
+    try:
+        parent = json.loads(parent_file.read_text())
+    except (OSError, ValueError):
+        return None
+    keys = ("tracking_uri", "experiment", "parent_run_id")
+    if not isinstance(parent, dict) or not all(isinstance(parent.get(k), str) for k in keys):
+        return None
+    return parent
+
+
+def parent_run(parent_file: Path) -> tuple[Any, str] | None:
+    """(Tracker, parent run id) of this folder's reproduction, None before rule mlflow_parent
+    made one, or where the tracking store no longer holds it (see :func:`replace_stale_parent`)."""
     from tdcr_mdn.tracking import Tracker
 
-    if not parent_file.is_file():
+    parent = _read_parent(parent_file)
+    if parent is None:
         return None
-    parent = json.loads(parent_file.read_text())
-    return Tracker(parent["tracking_uri"], parent["experiment"]), parent["parent_run_id"]
+    tracker = Tracker(parent["tracking_uri"], parent["experiment"])
+    if not tracker.has_run(parent["parent_run_id"]):
+        return None
+    return tracker, parent["parent_run_id"]
+
+
+def replace_stale_parent(
+    parent_file: Path, config: dict[str, Any], source_folder: str | Path
+) -> str | None:
+    """Where parent_run.json names a run its tracking store does not hold (the store was
+    deleted or replaced), a new parent run in that store, with the config, written over
+    parent_run.json with the file's modification time kept, so no result downstream of it is
+    remade; returns the line that says so, None where nothing was stale."""
+    import os
+
+    from tdcr_mdn.io import write_json
+    from tdcr_mdn.tracking import Tracker, start_parent_run
+
+    parent = _read_parent(parent_file)
+    if parent is None:
+        return None
+    old = parent["parent_run_id"]
+    if Tracker(parent["tracking_uri"], parent["experiment"]).has_run(old):
+        return None
+    new = start_parent_run(parent["tracking_uri"], parent["experiment"], config, source_folder)
+    before = parent_file.stat()
+    write_json(parent_file, new)
+    os.utime(parent_file, ns=(before.st_atime_ns, before.st_mtime_ns))
+    return (
+        f"MLflow: the tracking store {parent['tracking_uri']} holds no run {old} ({parent_file} "
+        f"names it; the store was deleted or replaced): new parent run {new['parent_run_id']}, "
+        "the runs before it are lost with the store"
+    )
 
 
 def _stop(line: str) -> None:
@@ -82,14 +127,21 @@ def on_start(
     say: Callable[[str], Any] = print,
     parent_file: Path = PARENT_RUN_FILE,
     mlflow: dict | None = None,
+    config: dict | None = None,
+    source_folder: str | Path = ".",
 ) -> None:
     """onstart: the tracking server and the model registry must answer (else one line and
-    the invocation ends before its first job: :func:`check_tracking`); children left RUNNING
-    by a killed invocation are marked KILLED, and the parent run (if rule mlflow_parent made
-    one) is RUNNING again while this invocation works."""
+    the invocation ends before its first job: :func:`check_tracking`); a parent run the store
+    no longer holds is replaced by a new one (``config`` logged with it, the git commit of
+    ``source_folder``: :func:`replace_stale_parent`); children left RUNNING by a killed
+    invocation are marked KILLED, and the parent run (if rule mlflow_parent made one) is
+    RUNNING again while this invocation works."""
     _interrupted.clear()
     _record_interrupts()
     check_tracking(parent_file, mlflow)
+    replaced = replace_stale_parent(parent_file, config or {}, source_folder)
+    if replaced:
+        say(replaced)
     found = parent_run(parent_file)
     if found is None:
         return
