@@ -19,7 +19,7 @@ import copy
 import itertools
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -120,6 +120,36 @@ def typed_command_line_values(config: dict, given: Mapping[str, Any]) -> None:
                 target[key] = typed(value)
 
     overlay(config, given, False)
+
+
+def typed_config_file_values(config: dict, files: Sequence[str | Path]) -> None:
+    """Give the numbers of config files read by another YAML loader their YAML 1.2 type, in
+    place: Snakemake reads ``--configfile`` as YAML 1.1, where ``3e-3`` and ``1.0e3`` (no dot,
+    or no sign in the exponent) are strings. A string in ``config`` becomes a number where the
+    project's loader (that of :func:`load_yaml`) reads the same place of one of ``files`` as a
+    number and reads the string as that number; a string quoted in the file stays a string."""
+
+    def overlay(target: Any, document: Any) -> None:
+        if isinstance(target, dict) and isinstance(document, dict):
+            items = ((key, document[key]) for key in target if key in document)
+        elif isinstance(target, list) and isinstance(document, list):
+            items = ((i, value) for i, value in enumerate(document[: len(target)]))
+        else:
+            return
+        for key, value in items:
+            held = target[key]
+            if isinstance(held, str) and type(value) in (int, float):
+                try:
+                    parsed = yaml.load(held, Loader=_Loader)
+                except yaml.YAMLError:
+                    continue
+                if type(parsed) in (int, float) and parsed == value:
+                    target[key] = parsed
+            else:
+                overlay(held, value)
+
+    for path in files:
+        overlay(config, load_yaml(path, "config file"))
 
 
 def field_path(parts: Any) -> str:

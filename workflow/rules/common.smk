@@ -18,7 +18,12 @@ from tdcr_mdn.mdn.settings import MAX_STEP_ELEMENTS, TrainSettings
 from tdcr_mdn.planning.config import check_endpoints, environment_from_config
 from tdcr_mdn.planning.stage import PlanningStageSettings
 from tdcr_mdn.robot import CosseratRod, load_robot_spec
-from tdcr_mdn.schema import load_schema, typed_command_line_values, validate
+from tdcr_mdn.schema import (
+    load_schema,
+    typed_command_line_values,
+    typed_config_file_values,
+    validate,
+)
 
 min_version("9.0")
 
@@ -53,6 +58,11 @@ def repo_path(path):
 def _validated_config():
     sources = ", ".join(str(f) for f in workflow.configfiles) or "config"
     schema = load_schema(Path(workflow.current_basedir) / "../schemas/config.schema.yaml")
+    # Snakemake reads --configfile as YAML 1.1 (learning_rate: 3e-3 a string): as YAML 1.2
+    try:
+        typed_config_file_values(config, workflow.configfiles)
+    except TdcrError as error:
+        stop(str(error))
     # --config 'train={hidden: [64, 128]}' arrives as ['64', '128']: type it as a file would be
     typed_command_line_values(config, workflow.config_settings.config)
     try:
