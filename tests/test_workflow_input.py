@@ -1,13 +1,19 @@
 """What users type at the workflow: numbers in config files as they write them (``3e-3``, read
-as strings by Snakemake's YAML 1.1)."""
+as strings by Snakemake's YAML 1.1), and a target placed after ``--configfile`` (one line that
+says the order that works, not Snakemake's stack)."""
 
 from __future__ import annotations
 
+import subprocess
+
+import pytest
 import yaml
 from conftest import REPO
 from test_workflow import snakemake
 
+from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.schema import typed_config_file_values
+from tdcr_mdn.workflow.launch import check_config_files
 
 USER_CONFIG = """\
 train:
@@ -43,3 +49,41 @@ def test_the_workflow_takes_3e_3_from_a_config_file(tmp_path):
     assert result.returncode == 0, result.stderr[-3000:]
     for rate in ("0.001", "0.003"):
         assert f"learning_rate-{rate}/" in result.stdout
+
+
+@pytest.mark.parametrize(
+    ("args", "line"),
+    [
+        (
+            ["--configfile", "config/small.yaml", "models"],
+            "models after --configfile is read as a config file (there is no such file); put "
+            "targets before it: models --configfile config/small.yaml",
+        ),
+        (
+            ["-n", "--configfile", "config/small.yaml", "models", "dataset"],
+            "models dataset after --configfile is read as a config file (there is no such "
+            "file); put targets before it: models dataset --configfile config/small.yaml",
+        ),
+        (["--configfile", "config/smal.yaml"], "--configfile config/smal.yaml: no such file"),
+    ],
+)
+def test_a_word_after_configfile_that_is_no_file_is_one_line(args, line, monkeypatch):
+    monkeypatch.chdir(REPO)
+    with pytest.raises(TdcrError) as error:
+        check_config_files(args)
+    assert str(error.value) == line
+    check_config_files(["models", "--configfile", "config/small.yaml", "-n"])  # the fix passes
+
+
+def test_reproduce_sh_says_where_the_target_goes():
+    result = subprocess.run(
+        [str(REPO / "reproduce.sh"), "--configfile", "config/small.yaml", "models"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 1 and result.stdout == ""
+    assert result.stderr.splitlines() == [
+        "reproduce.sh: models after --configfile is read as a config file (there is no such "
+        "file); put targets before it: models --configfile config/small.yaml"
+    ]

@@ -5,6 +5,7 @@ cleaned up (:func:`recover`), then Snakemake takes over the process."""
 from __future__ import annotations
 
 import fcntl
+import itertools
 import os
 import signal
 import socket
@@ -109,6 +110,33 @@ def recover(folder: Path, snakemake: Sequence[str], say: Callable[[str], Any]) -
             say(f"reproduce.sh: MLflow parent run {run_id} of the killed run: marked KILLED")
 
 
+_CONFIG_SUFFIXES = (".yaml", ".yml", ".json")
+
+
+def check_config_files(args: Sequence[str]) -> None:
+    """TdcrError in one line, with the arguments in the order that works, where a word after
+    ``--configfile`` is no file: Snakemake reads every word up to the next option as a config
+    file, so a target placed after it (``--configfile config/small.yaml models``) would end in
+    a stack of Snakemake's; a config file that is missing is said as such."""
+    args = list(args)
+    for i, arg in enumerate(args):
+        if arg not in ("--configfile", "--configfiles"):
+            continue
+        files, targets = [], []
+        for word in itertools.takewhile(lambda a: not a.startswith("-"), args[i + 1 :]):
+            if Path(word).is_file():
+                files.append(word)
+            elif Path(word).suffix in _CONFIG_SUFFIXES or "/" in word:
+                raise TdcrError(f"--configfile {word}: no such file")
+            else:
+                targets.append(word)
+        if targets:
+            raise TdcrError(
+                f"{' '.join(targets)} after {arg} is read as a config file (there is no such "
+                f"file); put targets before it: {' '.join([*targets, arg, *files])}"
+            )
+
+
 def launch(snakemake: Sequence[str], say: Callable[[str], Any] | None = None) -> None:
     """Runs ``snakemake`` (the command and its arguments) in place of this process, after
     :func:`hold_folder` and :func:`recover`; a dry run or --unlock goes straight through."""
@@ -118,6 +146,7 @@ def launch(snakemake: Sequence[str], say: Callable[[str], Any] | None = None) ->
 
     say = say or to_stderr
     args = list(snakemake[1:])
+    check_config_files(args)
     if not {"-n", "--dry-run", "--dryrun", "--unlock", "--lint"} & set(args):
         folder = working_directory(args)
         hold_folder(folder)
