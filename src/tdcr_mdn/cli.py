@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 from tdcr_mdn import cli_commands
 from tdcr_mdn.cli_commands import parse_cap, positive_number
@@ -24,8 +26,34 @@ _LIST_OPTIONS = ("--tensions", "--displacements", "--gravity", "--tip-force", "-
 MAX_SEED = 2**63 - 1  # numpy's seeds are non-negative; torch's fit in 64 bits
 
 
+_SCHEMA_DEFAULT = re.compile(r"\{schema:([\w.]+)\}")
+
+
+def _schema_default(key: str) -> str:
+    """The pipeline schema's default of a dotted key (``train.epochs``), as help shows it."""
+    from tdcr_mdn.schema import pipeline_config
+
+    value: Any = pipeline_config()
+    for part in key.split("."):
+        value = value[part]
+    return ",".join(map(str, value)) if isinstance(value, list) else str(value)
+
+
+class _Formatter(argparse.HelpFormatter):
+    """Help whose ``{schema:train.epochs}`` is the schema's default, read only when help is
+    shown (the schema is the one source of the defaults)."""
+
+    def _expand_help(self, action: argparse.Action) -> str:
+        text = super()._expand_help(action)
+        return _SCHEMA_DEFAULT.sub(lambda m: _schema_default(m.group(1)), text)
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with the command's error contract: one line, ``tdcr-mdn: error: ...``, exit 2."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", _Formatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(2, f"tdcr-mdn: error: {message} (see {self.prog} --help)\n")
@@ -123,13 +151,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--tip-force",
         type=_number_list,
         metavar="FX,FY,FZ",
-        help="external force at the tip, base frame, N",
+        help="external force at the tip, base frame, N (default: none)",
     )
     shape.add_argument(
         "--tip-moment",
         type=_number_list,
         metavar="MX,MY,MZ",
-        help="external moment at the tip, base frame, N m",
+        help="external moment at the tip, base frame, N m (default: none)",
     )
     shape.add_argument("--compact", action="store_true", help="print JSON on one line")
     shape.set_defaults(handler=cli_commands.robot_shape_command)
@@ -148,7 +176,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bag.add_argument("bag", metavar="BAG", help="RealSense .bag or .db3 (with or without colour)")
     bag.add_argument("out", metavar="OUT.ply", help="where to write the points (not BAG)")
-    bag.add_argument("--frame", type=_integer(0), metavar="N", help="only the frame numbered N")
+    bag.add_argument(
+        "--frame",
+        type=_integer(0),
+        metavar="N",
+        help="only the frame numbered N (default: every frame)",
+    )
     bag.set_defaults(handler=cli_commands.bag_to_points_command)
 
     tr = commands.add_parser(
@@ -159,37 +192,101 @@ def build_parser() -> argparse.ArgumentParser:
         "takes the pipeline's default (the train section of "
         "workflow/schemas/config.schema.yaml).",
     )
-    tr.add_argument("--dataset", required=True, metavar="DIR")
+    tr.add_argument(
+        "--dataset", required=True, metavar="DIR", help="a dataset folder (docs/dataset.md)"
+    )
     # the hyperparameters' bounds are TrainSettings' (one place, the pipeline's too)
-    tr.add_argument("--components", required=True, type=int, metavar="K")
+    tr.add_argument(
+        "--components", required=True, type=int, metavar="K", help="mixture components, 1 to 100"
+    )
     tr.add_argument(
         "--out",
         required=True,
         metavar="MODEL_DIR",
         help="a new or empty folder, or an earlier model folder (replaced)",
     )
-    tr.add_argument("--epochs", type=int)
-    tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--hidden", type=int)
-    tr.add_argument("--depth", type=int)
-    tr.add_argument("--learning-rate", type=float, help="Adam's step size, in (0, 1]")
-    tr.add_argument("--learning-rate-schedule", choices=["cosine", "constant"])
-    tr.add_argument("--patience", type=int)
-    tr.add_argument("--points-per-configuration", type=int)
-    tr.add_argument("--batch-configurations", type=int)
+    tr.add_argument(
+        "--epochs",
+        type=int,
+        metavar="N",
+        help="passes over the training configurations at most (default: {schema:train.epochs})",
+    )
+    tr.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="the initialisation's, minibatches' and validation split's seed (default: 0)",
+    )
+    tr.add_argument(
+        "--hidden",
+        type=int,
+        metavar="WIDTH",
+        help="units per trunk layer (default: {schema:train.hidden})",
+    )
+    tr.add_argument(
+        "--depth", type=int, metavar="LAYERS", help="trunk layers (default: {schema:train.depth})"
+    )
+    tr.add_argument(
+        "--learning-rate",
+        type=float,
+        metavar="RATE",
+        help="Adam's step size, in (0, 1] (default: {schema:train.learning_rate})",
+    )
+    tr.add_argument(
+        "--learning-rate-schedule",
+        choices=["cosine", "constant"],
+        help="cosine: from the learning rate down to a hundredth of it over the epochs; "
+        "constant (default: {schema:train.learning_rate_schedule})",
+    )
+    tr.add_argument(
+        "--patience",
+        type=int,
+        metavar="EPOCHS",
+        help="epochs without a validation gain before stopping (default: {schema:train.patience})",
+    )
+    tr.add_argument(
+        "--points-per-configuration",
+        type=int,
+        metavar="N",
+        help="points drawn per configuration and step (default: "
+        "{schema:train.points_per_configuration})",
+    )
+    tr.add_argument(
+        "--batch-configurations",
+        type=int,
+        metavar="N",
+        help="configurations per minibatch (default: {schema:train.batch_configurations})",
+    )
     cores = os.cpu_count() or 1
     tr.add_argument(
         "--threads",
         type=_integer(1, cores, "the machine's cores"),
         default=1,
-        help=f"torch's threads, 1 to {cores}",
+        help=f"torch's threads, 1 to {cores} (default: 1)",
     )
     tr.set_defaults(handler=cli_commands.train_command)
 
-    ev = commands.add_parser("evaluate", help="mean NLL per point of a model on a dataset (JSON)")
-    ev.add_argument("--model", required=True, metavar="MODEL_DIR")
-    ev.add_argument("--dataset", required=True, metavar="DIR")
-    ev.add_argument("--split", default="test", choices=["train", "test", "offgrid"])
+    ev = commands.add_parser(
+        "evaluate",
+        help="mean NLL per point of a model on a dataset (JSON)",
+        description=(
+            "The mean negative log-likelihood per point (nats; points in m) of a model folder on "
+            "one split of a dataset in the processed format (docs/dataset.md), and the "
+            "calibration of its mixtures (the share of measured points inside each density "
+            'region); prints JSON {"nll", "points", "configurations", "split", "units", '
+            '"calibration"}. The dataset must be in the model\'s units and range.'
+        ),
+    )
+    ev.add_argument("--model", required=True, metavar="MODEL_DIR", help="a model folder")
+    ev.add_argument(
+        "--dataset", required=True, metavar="DIR", help="a dataset folder (docs/dataset.md)"
+    )
+    ev.add_argument(
+        "--split",
+        default="test",
+        choices=["train", "test", "offgrid"],
+        help="the configurations evaluated (default: test)",
+    )
     ev.add_argument(
         "--calibration-samples",
         type=_integer(100, 1_000_000, "a million"),
@@ -202,12 +299,32 @@ def build_parser() -> argparse.ArgumentParser:
         help="measured points per configuration for the calibration "
         "(default: the schema's evaluation.calibration.points_per_configuration)",
     )
-    ev.add_argument("--seed", type=_integer(0, MAX_SEED), default=0, help="the calibration's draws")
+    ev.add_argument(
+        "--seed",
+        type=_integer(0, MAX_SEED),
+        default=0,
+        help="seed of the calibration's draws (default: 0)",
+    )
     ev.set_defaults(handler=cli_commands.evaluate_command)
 
-    gm = commands.add_parser("gmm", help="the Gaussian mixture at one configuration (JSON, m)")
-    gm.add_argument("--model", required=True, metavar="MODEL_DIR")
-    gm.add_argument("--displacements", required=True, type=_number_list, metavar="D1,D2,...")
+    gm = commands.add_parser(
+        "gmm",
+        help="the Gaussian mixture at one configuration (JSON, m)",
+        description=(
+            "The model's Gaussian mixture over the robot's points at one configuration, its "
+            "tendon displacements (m, within the model's limits): prints JSON "
+            '{"weights", "means", "covariances"} in metres, the robot base frame (the format '
+            "collision-probability reads)."
+        ),
+    )
+    gm.add_argument("--model", required=True, metavar="MODEL_DIR", help="a model folder")
+    gm.add_argument(
+        "--displacements",
+        required=True,
+        type=_number_list,
+        metavar="D1,D2,...",
+        help="tendon displacements, m (positive = pulled)",
+    )
     gm.set_defaults(handler=cli_commands.gmm_command)
 
     ik = commands.add_parser(
@@ -221,7 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
             '{"displacements": [m, ...], "nll": nats per point, "iterations": n}.'
         ),
     )
-    ik.add_argument("--model", required=True, metavar="MODEL_DIR")
+    ik.add_argument("--model", required=True, metavar="MODEL_DIR", help="a model folder")
     ik.add_argument(
         "--points", required=True, metavar="CLOUD.ply", help="desired cloud (.ply/.pcd/.xyz/.npy)"
     )
@@ -229,7 +346,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--seed",
         type=_integer(0, MAX_SEED),
         default=0,
-        help="seed of the starts and subsampling",
+        help="seed of the starts and subsampling (default: 0)",
     )
     ik.add_argument(
         "--config",
@@ -261,7 +378,9 @@ def build_parser() -> argparse.ArgumentParser:
             'and a Monte Carlo estimate; prints {"bound", "per_component", "monte_carlo"}.'
         ),
     )
-    cp.add_argument("--gmm", required=True, metavar="GMM.json")
+    cp.add_argument(
+        "--gmm", required=True, metavar="GMM.json", help="a mixture as `tdcr-mdn gmm` prints it, m"
+    )
     cp.add_argument("--mesh", required=True, metavar="MESH", help="STL, OBJ or PLY, metres")
     cp.add_argument(
         "--free-space",
@@ -277,7 +396,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     # the default is the schema's planning.ball_radius
     cp.add_argument("--ball-radius", type=positive_number, help=argparse.SUPPRESS)
-    cp.add_argument("--seed", type=_integer(0, MAX_SEED), default=0)
+    cp.add_argument(
+        "--seed",
+        type=_integer(0, MAX_SEED),
+        default=0,
+        help="seed of the Monte Carlo draws (default: 0)",
+    )
     cp.set_defaults(handler=cli_commands.collision_probability_command)
     return parser
 
