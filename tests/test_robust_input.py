@@ -10,9 +10,10 @@ import struct
 import zipfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
-from conftest import untrained_model
+from conftest import untrained_model, write_synthetic
 from test_bad_input import fails
 
 from tdcr_mdn.cli import main
@@ -82,3 +83,68 @@ def test_a_sound_model_folder_loads_and_answers(model_folder, capsys):
     assert load_model(model_folder).n_tendons == 2
     main(["gmm", "--model", str(model_folder), "--displacements", "0,0"])
     assert '"weights"' in capsys.readouterr().out
+
+
+# -- clouds and datasets outside the model's range (units mistakes) -----------------------------
+
+
+def _blob(d: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """The robot's points near (d1, d2, 0.1) m: within a few of the model's 0.05 m spreads."""
+    return rng.normal([d[0], d[1], 0.1], 0.01, (n, 3))
+
+
+def test_ik_refuses_a_cloud_in_millimetres(model_folder, tmp_path, capsys):
+    cloud = _blob(np.array([0.01, 0.0]), 50, np.random.default_rng(0))
+    load_model(model_folder).check_points(cloud, "the cloud in metres")  # in range: no error
+    np.save(tmp_path / "mm.npy", cloud * 1000)
+    line = fails(capsys, "ik", "--model", str(model_folder), "--points", str(tmp_path / "mm.npy"))
+    far = cloud[0] * 1000
+    assert line.startswith(
+        f"tdcr-mdn: error: {tmp_path / 'mm.npy'}: point 0 ({far[0]:.6g}, {far[1]:.6g}, "
+        f"{far[2]:.6g}) m is "
+    )
+    assert line.endswith(
+        "spreads of the model's training points from their centre on x (at most 50; centre "
+        "0 m, spread 0.05 m): outside the model's range (points in metres, the robot base "
+        "frame?)"
+    )
+
+
+def test_ik_refuses_one_point_a_thousand_kilometres_away(model_folder, tmp_path, capsys):
+    cloud = _blob(np.array([0.01, 0.0]), 50, np.random.default_rng(0))
+    cloud[17] = [1e6, 0.0, 0.1]
+    np.save(tmp_path / "far.npy", cloud)
+    line = fails(capsys, "ik", "--model", str(model_folder), "--points", str(tmp_path / "far.npy"))
+    assert f"{tmp_path / 'far.npy'}: point 17 (1e+06, 0, 0.1) m is 20000000 spreads" in line
+
+
+def _dataset(folder: Path, scale: float = 1.0, limits=None) -> Path:
+    d = np.random.default_rng(1).uniform(-0.01, 0.04, (8, 2))
+    write_synthetic(folder, d, lambda d, n, rng: _blob(d, n, rng) * scale, points=20, limits=limits)
+    return folder
+
+
+def test_evaluate_refuses_a_dataset_in_millimetres(model_folder, tmp_path, capsys):
+    dataset = _dataset(tmp_path / "mm", scale=1000.0)
+    line = fails(capsys, "evaluate", "--model", str(model_folder), "--dataset", str(dataset))
+    assert line.startswith(
+        f"tdcr-mdn: error: {dataset / 'points.parquet'}: a point of configuration 0 ("
+    )
+    assert "outside the model's range (points in metres, the robot base frame?)" in line
+
+
+def test_evaluate_refuses_limits_wider_than_the_models(model_folder, tmp_path, capsys):
+    dataset = _dataset(tmp_path / "wide", limits=[[-0.01, 0.04], [-0.01, 0.08]])
+    line = fails(capsys, "evaluate", "--model", str(model_folder), "--dataset", str(dataset))
+    assert line == (
+        f"tdcr-mdn: error: {dataset / 'dataset.json'}: robot.tendons[1].displacement_limits "
+        f"[-0.01, 0.08] m reach beyond the model's [-0.01, 0.04] m (normalisation.limits[1] in "
+        f"{model_folder / 'model.json'}): the model was not trained for them"
+    )
+
+
+def test_evaluate_scores_a_dataset_in_the_models_range(model_folder, tmp_path, capsys):
+    dataset = _dataset(tmp_path / "ok")
+    main(["evaluate", "--model", str(model_folder), "--dataset", str(dataset),
+          "--calibration-samples", "100", "--calibration-points", "10"])  # fmt: skip
+    assert '"nll"' in capsys.readouterr().out

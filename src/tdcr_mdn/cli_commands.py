@@ -132,7 +132,7 @@ def evaluate_command(args: argparse.Namespace) -> int:
     import numpy as np
 
     from tdcr_mdn.mdn.calibration import calibration
-    from tdcr_mdn.mdn.data import load_split
+    from tdcr_mdn.mdn.data import load_split, robot_limits
     from tdcr_mdn.mdn.train import dataset_nll
     from tdcr_mdn.mdn.trained import check_tendons, load_model
     from tdcr_mdn.schema import pipeline_config
@@ -147,6 +147,15 @@ def evaluate_command(args: argparse.Namespace) -> int:
     model = load_model(args.model)
     data, metadata = load_split(args.dataset, args.split)
     check_tendons(model, metadata["n_tendons"], f"{args.dataset}/dataset.json")
+    # a dataset beyond the model's range (wider limits, points in other units) is refused,
+    # not scored: its NLL would be a number without meaning
+    model.check_dataset_limits(robot_limits(metadata), f"{args.dataset}/dataset.json")
+    configuration = np.searchsorted(data.start, np.arange(len(data.points)), side="right") - 1
+    model.check_points(
+        data.points,
+        f"{args.dataset}/points.parquet",
+        lambda row: f"a point of configuration {data.config_ids[configuration[row]]}",
+    )
     nll, points = dataset_nll(model, data)
     coverage = calibration(
         model,
@@ -192,6 +201,7 @@ def ik_command(args: argparse.Namespace) -> int:
         cap = parse_cap(args.max_total_pull)
     points = read_cloud(args.points)
     model = load_model(args.model)
+    model.check_points(points, args.points)  # a cloud in millimetres, a point kilometres off
     support = Support(model.normalisation.limits, cap)
     solver = LikelihoodIK(model, IKSettings.from_config(section, args.seed), support)
     solution = solver.solve(points, rng=np.random.default_rng(args.seed))

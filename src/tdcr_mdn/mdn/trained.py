@@ -11,7 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -31,6 +31,11 @@ from tdcr_mdn.mdn.model import (
 )
 from tdcr_mdn.mdn.settings import TrainSettings
 from tdcr_mdn.robot.cosserat import check_within
+
+# A point this many spreads (the standard deviation of the training points, per axis) from the
+# training points' centre is not one of the robot's: the robot's own points lie within a few,
+# a cloud in millimetres a thousand times further.
+MAX_SPREADS = 50.0
 
 
 @dataclass
@@ -66,6 +71,48 @@ class TrainedModel:
         return check_within(
             d, "displacements", lower, upper, "m", self.source, "normalisation.limits[{i}]"
         )
+
+    def check_points(
+        self, points: np.ndarray, source: str, name: Callable[[int], str] = "point {}".format
+    ) -> None:
+        """TdcrError naming ``source`` and the first point (``name(row)``) that lies more than
+        MAX_SPREADS of the training points' spreads from their centre on an axis: points in
+        other units (millimetres) or another frame, which the network would score as
+        nonsense. (N, 3) points, m."""
+        p = np.asarray(points).reshape(-1, 3)
+        if not len(p):
+            return
+        centre, scale = self.normalisation.centre, self.normalisation.scale
+        reach = np.maximum(np.nanmax(p, axis=0) - centre, centre - np.nanmin(p, axis=0)) / scale
+        if not np.any(reach > MAX_SPREADS):
+            return
+        axis = int(np.argmax(reach > MAX_SPREADS))
+        row = int(np.argmax(np.abs(p[:, axis] - centre[axis]) / scale[axis] > MAX_SPREADS))
+        x, y, z = (float(v) for v in p[row])
+        raise TdcrError(
+            f"{source}: {name(row)} ({x:.6g}, {y:.6g}, {z:.6g}) m is "
+            f"{abs(p[row, axis] - centre[axis]) / scale[axis]:.0f} spreads of the model's "
+            f"training points from their centre on {'xyz'[axis]} (at most {MAX_SPREADS:g}; "
+            f"centre {centre[axis]:.4g} m, spread {scale[axis]:.4g} m): outside the model's "
+            "range (points in metres, the robot base frame?)"
+        )
+
+    def check_dataset_limits(self, limits: np.ndarray, source: str) -> None:
+        """TdcrError naming ``source`` (a dataset.json) and the first tendon whose
+        displacement limits (M, 2), m, reach beyond the model's (its normalisation.limits):
+        the network only interpolates within those it was trained for."""
+        limits = np.asarray(limits, dtype=float)
+        self._check_count(len(limits))
+        mine = self.normalisation.limits
+        tolerance = 1e-9 * (mine[:, 1] - mine[:, 0])
+        wider = (limits[:, 0] < mine[:, 0] - tolerance) | (limits[:, 1] > mine[:, 1] + tolerance)
+        if wider.any():
+            i = int(np.argmax(wider))
+            raise TdcrError(
+                f"{source}: robot.tendons[{i}].displacement_limits {limits[i].tolist()} m reach "
+                f"beyond the model's {mine[i].tolist()} m (normalisation.limits[{i}] in "
+                f"{self.source}): the model was not trained for them"
+            )
 
     @torch.no_grad()
     def mixtures(self, displacements: np.ndarray) -> list[GaussianMixture]:
