@@ -8,4 +8,6 @@ from tdcr_mdn.workflow import StageJob
 with StageJob(snakemake) as job:
     summary = validate_raw_directory(os.path.dirname(job.input.captures))
     job.log.info("%s", summary)
+    for line in summary["warnings"]:
+        job.warn(line)
     job.write_json(job.output.summary, summary)

@@ -1,18 +1,22 @@
 """A rig description that contradicts itself is refused with one line naming cameras.yaml and
 the key, never read into a silently wrong dataset: a camera named twice (YAML keeps the last one),
 two cameras with one serial, one recording standing for two cameras or two shards (a mirrored
-second robot in the merged clouds)."""
+second robot in the merged clouds). A captures.csv with a capture id missing (a deleted row, whose
+frames would only be counted outside the windows) is one warning line naming the ids."""
 
 from __future__ import annotations
 
 import re
 from pathlib import Path
+from types import SimpleNamespace
 
+import pandas as pd
 import pytest
 
-from tdcr_mdn.capture.raw import read_cameras_yaml
+from tdcr_mdn.capture.raw import read_cameras_yaml, validate_raw_directory, write_captures_csv
 from tdcr_mdn.capture.simulate import camera_placements
 from tdcr_mdn.errors import TdcrError
+from tdcr_mdn.workflow import StageJob
 
 POSE = "[[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]"
 
@@ -22,6 +26,7 @@ def _camera(name: str, serial: str, bags: str) -> str:
 
 
 def _rig(tmp_path: Path, *cameras: str) -> Path:
+    tmp_path.mkdir(parents=True, exist_ok=True)
     for bag in ("a.bag", "b.bag", "a1.bag", "b1.bag"):
         (tmp_path / bag).write_bytes(b"")
     path = tmp_path / "cameras.yaml"
@@ -81,3 +86,50 @@ def test_simulated_cameras_need_their_own_serials():
     ]
     with pytest.raises(TdcrError, match=r"simulation\.cameras: serials must be unique"):
         camera_placements(cameras)
+
+
+def _raw_dir(tmp_path: Path, capture_ids: list[int]) -> Path:
+    n = len(capture_ids)
+    write_captures_csv(
+        tmp_path / "captures.csv",
+        pd.DataFrame(
+            {
+                "capture_id": capture_ids,
+                "config_id": range(n),
+                "start_id": [0] * n,
+                "shard": [0] * n,
+                "t_start": [0.5 * i for i in range(n)],
+                "t_end": [0.5 * i + 0.1 for i in range(n)],
+                "d1": [0.01] * n,
+            }
+        ),
+    )
+    _rig(tmp_path, _camera("cam_a", "1", "{0: a.bag}"))
+    return tmp_path
+
+
+def test_a_missing_captures_row_is_one_warning_line_naming_the_ids(tmp_path):
+    assert validate_raw_directory(_raw_dir(tmp_path / "whole", [0, 1, 2, 3]))["warnings"] == []
+    raw = _raw_dir(tmp_path / "gap", [0, 1, 3, 4, 6])
+    assert validate_raw_directory(raw)["warnings"] == [
+        f"{raw / 'captures.csv'}: 2 capture id(s) missing between 0 and 6 (2, 5; a row "
+        "deleted?): their frames count only in frames_outside_windows"
+    ]
+
+
+def test_a_job_warning_reaches_the_console_and_the_log(tmp_path, capfd):
+    snakemake = SimpleNamespace(
+        rule="validate_raw",
+        input=[],
+        output=[],
+        params=SimpleNamespace(),
+        wildcards=SimpleNamespace(),
+        threads=1,
+        log=[str(tmp_path / "job.log")],
+    )
+    with StageJob(snakemake) as job:
+        job.warn("captures.csv: 1 capture id(s) missing")
+    assert (
+        capfd.readouterr().err == "validate_raw: warning: captures.csv: 1 capture id(s) missing\n"
+    )
+    assert "WARNING captures.csv: 1 capture id(s) missing" in (tmp_path / "job.log").read_text()

@@ -236,10 +236,26 @@ def read_captures_csv(path: str | Path) -> pd.DataFrame:
     return table
 
 
+def missing_captures_warning(captures: pd.DataFrame, path: str | Path) -> str | None:
+    """The warning line for capture ids missing between the smallest and the largest of
+    captures.csv (the rigs number captures consecutively, so a gap is most likely a deleted
+    row, whose frames ingestion would count only in frames_outside_windows), None without a
+    gap. The contract asks only for unique ids, so a gap is not an error."""
+    ids = np.sort(captures["capture_id"].to_numpy())
+    if len(ids) < 2 or ids[-1] - ids[0] + 1 == len(ids):
+        return None
+    missing = np.setdiff1d(np.arange(ids[0], ids[-1] + 1), ids)
+    shown = ", ".join(map(str, missing[:10])) + (", ..." if len(missing) > 10 else "")
+    return (
+        f"{path}: {len(missing)} capture id(s) missing between {ids[0]} and {ids[-1]} "
+        f"({shown}; a row deleted?): their frames count only in frames_outside_windows"
+    )
+
+
 def validate_raw_directory(raw_dir: str | Path) -> dict[str, Any]:
     """Check a raw directory against the contract: every shard in captures.csv has a bag for
     every camera. Returns a summary (counts, of the off-grid set's configurations too, shards,
-    cameras)."""
+    cameras, and warning lines: :func:`missing_captures_warning`)."""
     raw_dir = Path(raw_dir)
     captures = read_captures_csv(raw_dir / "captures.csv")
     cameras = read_cameras_yaml(raw_dir / "cameras.yaml")
@@ -256,6 +272,9 @@ def validate_raw_directory(raw_dir: str | Path) -> dict[str, Any]:
     return {
         "raw_dir": str(raw_dir),
         "captures": len(captures),
+        "warnings": [
+            w for w in [missing_captures_warning(captures, raw_dir / "captures.csv")] if w
+        ],
         "configurations": int(captures["config_id"].nunique()),
         "offgrid_configurations": int(captures.loc[offgrid, "config_id"].nunique()),
         "shards": shards,

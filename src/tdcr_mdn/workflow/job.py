@@ -147,6 +147,15 @@ class StageJob:
         assert self._context is not None
         return self._context.__exit__(*exc_info)
 
+    def warn(self, line: str) -> None:
+        """A warning: in the job's log, and as one line on the console, where Snakemake's
+        user sees it (the job's stderr goes to its log)."""
+        self.log.warning("%s", line)
+        try:
+            print(f"{_job_name(self.snakemake)}: warning: {line}", file=sys.__stderr__, flush=True)
+        except (AttributeError, OSError, ValueError):
+            pass  # no console: the log holds it
+
     # --- files ---------------------------------------------------------------------------------
 
     @staticmethod
