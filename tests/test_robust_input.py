@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import untrained_model, write_synthetic
+from conftest import PAPER_ROBOT, untrained_model, write_synthetic
 from test_bad_input import fails
 
 from tdcr_mdn.cli import main
@@ -148,3 +148,32 @@ def test_evaluate_scores_a_dataset_in_the_models_range(model_folder, tmp_path, c
     main(["evaluate", "--model", str(model_folder), "--dataset", str(dataset),
           "--calibration-samples", "100", "--calibration-points", "10"])  # fmt: skip
     assert '"nll"' in capsys.readouterr().out
+
+
+# -- loads past the buckling load ------------------------------------------------------------
+
+
+def test_robot_shape_refuses_gravity_past_the_self_weight_buckling_load(paper_rod, capsys):
+    tensions = ",".join(["2"] + ["0"] * (paper_rod.spec.n_tendons - 1))
+    robot = str(PAPER_ROBOT)
+    main(["robot-shape", "--robot", robot, "--tensions", tensions, "--gravity", "0,0,-9.80665"])
+    assert '"positions"' in capsys.readouterr().out  # 1 g: well below it
+    limit = paper_rod.buckling_gravity
+    assert 9.80665 < limit < 98.0665
+    line = fails(
+        capsys, "robot-shape", "--robot", robot, "--tensions", tensions, "--gravity", "0,0,-98.0665"
+    )
+    assert line == (
+        f"tdcr-mdn: error: gravity [0.0, 0.0, -98.0665] m/s^2: 98.07 m/s^2 along the backbone "
+        f"is beyond its self-weight buckling (Greenhill) load of {limit:.4g} m/s^2 ({robot}): "
+        "the straight shape is unstable, so no solution is the robot's"
+    )
+
+
+def test_robot_shape_refuses_a_tip_force_past_the_euler_load(paper_rod, capsys):
+    force = 1.5 * paper_rod.buckling_tip_force
+    line = fails(
+        capsys, "robot-shape", "--robot", str(PAPER_ROBOT), "--displacements",
+        ",".join(["0"] * paper_rod.spec.n_tendons), "--tip-force", f"0,0,{-force}",
+    )  # fmt: skip
+    assert "along the backbone is beyond its Euler buckling load of" in line

@@ -169,17 +169,47 @@ class CosseratRod:
             raise TdcrError(f"tensions {tau.tolist()} N: the Cosserat solve did not converge")
         return self._nodes
 
+    @property
+    def buckling_gravity(self) -> float:
+        """The gravity along the backbone, m/s^2, at which the straight robot buckles under its
+        own weight (Greenhill: a column clamped at its base, free at its tip, buckles at a
+        weight per length q = 7.837 EI / L^3): beyond it the straight branch is unstable."""
+        b = self.spec.backbone
+        return 7.837 * self.kbt[0] / (self.spec.linear_mass * b.length**3)
+
+    @property
+    def buckling_tip_force(self) -> float:
+        """The compressive tip force along the backbone, N, at which the straight robot buckles
+        (Euler, clamped-free: pi^2 EI / (4 L^2))."""
+        return math.pi**2 * self.kbt[0] / (4.0 * self.length**2)
+
+    def _check_stable(self, gravity: np.ndarray, tip_force: np.ndarray) -> None:
+        """TdcrError for a load (each (3,), base frame, zeros where none) that compresses the
+        straight backbone (along its base axis, z) beyond its buckling load: the solve would
+        converge, if at all, to a branch off the loaded-straight one (the tip on the side
+        opposite a pulled tendon)."""
+        for name, value, limit, unit in (
+            ("gravity", gravity, self.buckling_gravity, "m/s^2"),
+            ("tip_force", tip_force, self.buckling_tip_force, "N"),
+        ):
+            along = -float(value[2])  # (3,) in the base frame; compressive: along -z
+            if along > limit:
+                law = "self-weight buckling (Greenhill)" if name == "gravity" else "Euler buckling"
+                raise TdcrError(
+                    f"{name} {[float(v) for v in value]} {unit}: {along:.4g} {unit} along the "
+                    f"backbone is beyond its {law} load of {limit:.4g} {unit} ({self.spec.source}):"
+                    " the straight shape is unstable, so no solution is the robot's"
+                )
+
     def _loads(self, gravity, tip_force, tip_moment) -> np.ndarray | None:
-        """Packed loads for the kernels (see ``cosserat_kernels``), or None when there is none."""
+        """Packed loads for the kernels (see ``cosserat_kernels``), or None when there is none;
+        TdcrError for a load beyond the buckling load (:meth:`_check_stable`)."""
         if gravity is None and tip_force is None and tip_moment is None:
             return None
+        g, force = _vector3(gravity, "gravity"), _vector3(tip_force, "tip_force")
+        self._check_stable(g, force)
         loads = np.concatenate(
-            [
-                self.spec.linear_mass * _vector3(gravity, "gravity"),
-                _vector3(tip_force, "tip_force"),
-                _vector3(tip_moment, "tip_moment"),
-                [1.0],
-            ]
+            [self.spec.linear_mass * g, force, _vector3(tip_moment, "tip_moment"), [1.0]]
         )
         return loads if np.any(loads[:9]) else None
 
