@@ -19,6 +19,10 @@ import os
 from snakemake.logging import logger
 
 from tdcr_mdn.workflow import on_error, on_start, on_success
+from tdcr_mdn.workflow.quoting import quote_script_python
+
+# a checkout whose path holds a space: Snakemake would not quote the Python of script jobs
+quote_script_python()
 
 
 # the repository's default config, wherever the working directory is (--directory)
