@@ -21,6 +21,7 @@ from typing import Any
 
 WATCH_SECONDS = 1.0  # how often a job checks that its Snakemake is alive
 GRACE_SECONDS = 10.0  # an orphaned job's time to unwind (mark its run KILLED) before it is ended
+SCRIPT_FOLDER = "/.snakemake/scripts/"  # where Snakemake writes the script a job runs
 
 
 class Interrupted(KeyboardInterrupt):
@@ -101,9 +102,7 @@ def snakemake_processes_in(folder: str | Path) -> list[int]:
 def job_processes_in(folder: str | Path) -> list[int]:
     """The pids of job processes (Snakemake ``script:`` jobs, run from .snakemake/scripts/)
     working in ``folder``: orphans when no Snakemake works there."""
-    return _processes_in(
-        folder, lambda pid, argv: any("/.snakemake/scripts/" in a for a in argv[:3])
-    )
+    return _processes_in(folder, lambda pid, argv: any(SCRIPT_FOLDER in a for a in argv[:3]))
 
 
 def _descendants(pid: int) -> list[int]:
@@ -157,14 +156,25 @@ def _watch_snakemake(pid: int, started: str, log: logging.Logger, done: threadin
     os._exit(128 + signal.SIGTERM)
 
 
+def is_script_job(argv: list[str] | None = None) -> bool:
+    """Whether this process (``argv``: its command line) runs a Snakemake ``script:`` job."""
+    argv = sys.argv if argv is None else argv
+    return any(SCRIPT_FOLDER in str(a) for a in argv[:1])
+
+
 @contextlib.contextmanager
 def snakemake_watchdog(log: logging.Logger) -> Iterator[int | None]:
     """Within the block, a daemon thread ends this process (SIGTERM, then after GRACE_SECONDS
     SIGKILL to its workers and exit) once the Snakemake process above it is gone. Yields that
-    Snakemake's pid, None (and no watchdog) outside Snakemake."""
+    Snakemake's pid, None (and no watchdog) outside Snakemake. A script job whose Snakemake is
+    gone already (killed while the job started: its imports take seconds) raises
+    :class:`Interrupted` before the block, so it does no work."""
     pid = snakemake_ancestor()
     started = process_start(pid) if pid else None
     if not started:
+        if is_script_job():
+            log.error("snakemake is gone (killed as this job started): ending this job")
+            raise Interrupted("its snakemake is gone")
         yield None
         return
     done = threading.Event()
