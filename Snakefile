@@ -19,6 +19,10 @@ import os
 from snakemake.logging import logger
 
 from tdcr_mdn.workflow import on_error, on_start, on_success
+from tdcr_mdn.workflow.quoting import quote_script_python
+
+# a checkout whose path holds a space: Snakemake would not quote the Python of script jobs
+quote_script_python()
 
 
 # the repository's default config, wherever the working directory is (--directory)
@@ -46,9 +50,12 @@ include: "workflow/rules/benchmarks.smk"
 
 # the MLflow parent run's status: RUNNING while an invocation works, FINISHED when it succeeds,
 # FAILED when a job fails, KILLED on interrupt; a tracking server or model registry that does
-# not answer ends the invocation before its first job, in one line (tdcr_mdn.workflow)
+# not answer ends the invocation before its first job, in one line, and a parent run that the
+# store no longer holds (results/mlflow.db deleted) is replaced by a new one (tdcr_mdn.workflow)
 onstart:
-    on_start(logger.info, mlflow=config["mlflow"])
+    on_start(
+        logger.info, mlflow=config["mlflow"], config=config, source_folder=workflow.basedir
+    )
 
 
 onsuccess:

@@ -19,7 +19,7 @@ import copy
 import itertools
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +30,30 @@ from tdcr_mdn.errors import TdcrError
 
 
 class _Loader(yaml.SafeLoader):
-    """SafeLoader that reads YAML 1.2 floats: PyYAML (YAML 1.1) takes ``9.1e7`` for a string."""
+    """SafeLoader that reads YAML 1.2 floats (PyYAML, YAML 1.1, takes ``9.1e7`` for a string)
+    and refuses a key given twice in one mapping (PyYAML keeps the last one silently, so a
+    camera or a setting written twice would be dropped without a word)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        if isinstance(node, yaml.MappingNode):
+            first_line: dict[Any, int] = {}
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    continue  # "<<": merged keys may be overridden, as YAML allows
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    line = first_line.get(key)
+                except TypeError:
+                    continue  # an unhashable key: SafeLoader's own error follows
+                if line is not None:
+                    raise yaml.constructor.ConstructorError(
+                        None,
+                        None,
+                        f"key {key!r} appears twice in one mapping (first on line {line})",
+                        key_node.start_mark,
+                    )
+                first_line[key] = key_node.start_mark.line + 1
+        return super().construct_mapping(node, deep=deep)
 
 
 _Loader.add_implicit_resolver(
@@ -97,6 +120,36 @@ def typed_command_line_values(config: dict, given: Mapping[str, Any]) -> None:
                 target[key] = typed(value)
 
     overlay(config, given, False)
+
+
+def typed_config_file_values(config: dict, files: Sequence[str | Path]) -> None:
+    """Give the numbers of config files read by another YAML loader their YAML 1.2 type, in
+    place: Snakemake reads ``--configfile`` as YAML 1.1, where ``3e-3`` and ``1.0e3`` (no dot,
+    or no sign in the exponent) are strings. A string in ``config`` becomes a number where the
+    project's loader (that of :func:`load_yaml`) reads the same place of one of ``files`` as a
+    number and reads the string as that number; a string quoted in the file stays a string."""
+
+    def overlay(target: Any, document: Any) -> None:
+        if isinstance(target, dict) and isinstance(document, dict):
+            items = ((key, document[key]) for key in target if key in document)
+        elif isinstance(target, list) and isinstance(document, list):
+            items = ((i, value) for i, value in enumerate(document[: len(target)]))
+        else:
+            return
+        for key, value in items:
+            held = target[key]
+            if isinstance(held, str) and type(value) in (int, float):
+                try:
+                    parsed = yaml.load(held, Loader=_Loader)
+                except yaml.YAMLError:
+                    continue
+                if type(parsed) in (int, float) and parsed == value:
+                    target[key] = parsed
+            else:
+                overlay(held, value)
+
+    for path in files:
+        overlay(config, load_yaml(path, "config file"))
 
 
 def field_path(parts: Any) -> str:

@@ -70,8 +70,35 @@ def write_cameras_yaml(path: str | Path, cameras: list[CameraRecord]) -> None:
     write_text(path, text)
 
 
+def _check_rig_consistent(path: Path, records: list[CameraRecord]) -> None:
+    """TdcrError naming cameras.yaml and the key where two cameras share a serial, or where one
+    recording (the same file, by any path) stands for two cameras or two shards: each camera
+    records each shard to a file of its own, so a shared one would merge one camera's points
+    as if two had seen them (a mirrored second robot). A name given twice is refused by the
+    YAML loader."""
+    serials: dict[str, str] = {}
+    files: dict[tuple[int, int], str] = {}  # (device, inode) -> the key that names the file
+    for record in records:
+        if record.serial in serials:
+            raise TdcrError(
+                f"{path}: cameras.{record.name}.serial: {record.serial!r} is also "
+                f"cameras.{serials[record.serial]}'s serial (one serial per camera)"
+            )
+        serials[record.serial] = record.name
+        for shard, bag in sorted(record.bags.items()):
+            key = f"cameras.{record.name}.bags.{shard}"
+            stat = (path.parent / bag).stat()
+            first = files.setdefault((stat.st_dev, stat.st_ino), key)
+            if first != key:
+                raise TdcrError(
+                    f"{path}: {key}: {bag!r} is the recording of {first} too (each camera "
+                    "records each shard to a file of its own)"
+                )
+
+
 def read_cameras_yaml(path: str | Path) -> list[CameraRecord]:
-    """Cameras of a raw directory, validated (rigid transforms, bags that exist)."""
+    """Cameras of a raw directory, validated (rigid transforms, bags that exist, a serial and
+    recordings of its own for each camera)."""
     path = Path(path)
     data = load_yaml(path, "cameras file")
     if (
@@ -118,6 +145,7 @@ def read_cameras_yaml(path: str | Path) -> list[CameraRecord]:
             camera_to_robot=check_rigid(entry["camera_to_robot"], f"{where}.camera_to_robot"),
             intrinsics=intrinsics,
         ))  # fmt: skip
+    _check_rig_consistent(path, records)
     return records
 
 
@@ -208,10 +236,26 @@ def read_captures_csv(path: str | Path) -> pd.DataFrame:
     return table
 
 
+def missing_captures_warning(captures: pd.DataFrame, path: str | Path) -> str | None:
+    """The warning line for capture ids missing between the smallest and the largest of
+    captures.csv (the rigs number captures consecutively, so a gap is most likely a deleted
+    row, whose frames ingestion would count only in frames_outside_windows), None without a
+    gap. The contract asks only for unique ids, so a gap is not an error."""
+    ids = np.sort(captures["capture_id"].to_numpy())
+    if len(ids) < 2 or ids[-1] - ids[0] + 1 == len(ids):
+        return None
+    missing = np.setdiff1d(np.arange(ids[0], ids[-1] + 1), ids)
+    shown = ", ".join(map(str, missing[:10])) + (", ..." if len(missing) > 10 else "")
+    return (
+        f"{path}: {len(missing)} capture id(s) missing between {ids[0]} and {ids[-1]} "
+        f"({shown}; a row deleted?): their frames count only in frames_outside_windows"
+    )
+
+
 def validate_raw_directory(raw_dir: str | Path) -> dict[str, Any]:
     """Check a raw directory against the contract: every shard in captures.csv has a bag for
     every camera. Returns a summary (counts, of the off-grid set's configurations too, shards,
-    cameras)."""
+    cameras, and warning lines: :func:`missing_captures_warning`)."""
     raw_dir = Path(raw_dir)
     captures = read_captures_csv(raw_dir / "captures.csv")
     cameras = read_cameras_yaml(raw_dir / "cameras.yaml")
@@ -228,6 +272,9 @@ def validate_raw_directory(raw_dir: str | Path) -> dict[str, Any]:
     return {
         "raw_dir": str(raw_dir),
         "captures": len(captures),
+        "warnings": [
+            w for w in [missing_captures_warning(captures, raw_dir / "captures.csv")] if w
+        ],
         "configurations": int(captures["config_id"].nunique()),
         "offgrid_configurations": int(captures.loc[offgrid, "config_id"].nunique()),
         "shards": shards,
