@@ -13,13 +13,8 @@ from scipy.stats import multivariate_normal
 
 from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.mdn.gmm import GaussianMixture
-from tdcr_mdn.mdn.model import (
-    EQ7_OFFSET_NATS,
-    cholesky_factor,
-    covariances,
-    eq7_loss,
-    mixture_log_density,
-)
+from tdcr_mdn.mdn.model import cholesky_factor, covariances, mixture_log_density
+from tdcr_mdn.mdn.nll import EQ7_OFFSET_NATS, eq7_loss
 from tdcr_mdn.mdn.trained import save_model
 
 LIMITS = [[-0.01, 0.04], [-0.01, 0.04]]

@@ -14,7 +14,6 @@ calibration and the figures take it. Its JSON is what ``tdcr-mdn gmm`` prints an
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 from typing import Any
 
@@ -22,8 +21,8 @@ import numpy as np
 from scipy.special import logsumexp
 
 from tdcr_mdn.errors import TdcrError
+from tdcr_mdn.mdn.nll import LOG_2PI
 
-LOG_2PI = math.log(2.0 * math.pi)
 JSON_FIELDS = ("weights", "means", "covariances")
 
 
