@@ -10,6 +10,8 @@ with the training settings of --config (the schema's defaults filled in), trains
 the same number of steps), four ways, interleaved --repeats times so that a change in the
 machine's load falls on all of them:
 
+- ``before_packs``: the reference below with the minibatch's points read by numpy's fancy
+  indexing, as the pipeline trained until packs came (884c1b4): the baseline;
 - ``reference``: each model alone with torch's autograd, Adam and scheduler
   (:func:`tdcr_mdn.mdn.train_reference.train_reference`, the plain formulation);
 - ``alone``: each model alone as a pack of one (:func:`tdcr_mdn.mdn.train.train_models`:
@@ -21,7 +23,7 @@ A way's time is the sum over its calls of the median epoch (the training loop, w
 and normalising the data, which every way does once per call); the throughput is model-epochs
 per second, and models per hour at the config's train.epochs (the most a model trains). Prints
 JSON with the machine (CPU, cores, load average before and after) and each way's speed-up over
-the reference; --out writes it too.
+the reference and over ``before_packs``; --out writes it too.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from tdcr_mdn.io import atomic_file
-from tdcr_mdn.mdn.data import load_split, robot_limits
+from tdcr_mdn.mdn.data import ConfigurationPoints, load_split, robot_limits
 from tdcr_mdn.mdn.settings import TrainSettings
 from tdcr_mdn.mdn.sweep import model_seeds
 from tdcr_mdn.mdn.train import train_models
@@ -45,7 +47,13 @@ from tdcr_mdn.schema import load_schema, load_yaml, validate
 from tdcr_mdn.timing import machine_info
 
 REPO = Path(__file__).resolve().parents[1]
-WAYS = ("reference", "alone", "per_k", "all")
+WAYS = ("before_packs", "reference", "alone", "per_k", "all")
+
+
+def _numpy_sample(self, rows, per_configuration, rng):
+    """ConfigurationPoints.sample as at 884c1b4: the same draws, read by fancy indexing."""
+    offsets = np.floor(rng.random((len(rows), per_configuration)) * self.count[rows][:, None])
+    return self.points[self.start[rows][:, None] + offsets.astype(np.int64)]
 
 
 def _median_epoch(models) -> float:
@@ -80,7 +88,17 @@ def main(argv: list[str] | None = None) -> int:
     for repeat in range(args.repeats):
         for way in WAYS:
             started = time.perf_counter()
-            if way == "reference":
+            if way == "before_packs":
+                compiled_sample = ConfigurationPoints.sample
+                ConfigurationPoints.sample = _numpy_sample
+                try:
+                    total = sum(
+                        _median_epoch([train_reference(data, limits, s, threads=args.threads)])
+                        for s in everything
+                    )
+                finally:
+                    ConfigurationPoints.sample = compiled_sample
+            elif way == "reference":
                 total = sum(
                     _median_epoch([train_reference(data, limits, s, threads=args.threads)])
                     for s in everything
@@ -104,6 +122,7 @@ def main(argv: list[str] | None = None) -> int:
                 file=sys.stderr,
             )
     reference = float(np.median(seconds["reference"]))
+    before = float(np.median(seconds["before_packs"]))
     ways = {}
     for way in WAYS:
         per_epoch = float(np.median(seconds[way]))
@@ -115,6 +134,7 @@ def main(argv: list[str] | None = None) -> int:
             * len(everything)
             / (per_epoch * config["train"]["epochs"]),
             "speedup_over_reference": reference / per_epoch,
+            "speedup_over_before_packs": before / per_epoch,
         }
     report = {
         "dataset": os.path.join(args.results, "dataset"),
