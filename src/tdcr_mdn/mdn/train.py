@@ -29,7 +29,12 @@ import numpy as np
 import torch
 
 from tdcr_mdn.errors import TdcrError
-from tdcr_mdn.mdn.data import ConfigurationPoints, fit_normalisation, validation_split
+from tdcr_mdn.mdn.data import (
+    ConfigurationPoints,
+    Normalisation,
+    fit_normalisation,
+    validation_split,
+)
 from tdcr_mdn.mdn.mixture_nll import PackNLL, mixture_nll_sums
 from tdcr_mdn.mdn.model import MixtureDensityNetwork, mixture_log_density
 from tdcr_mdn.mdn.pack import PackAdam, PackedNetworks
@@ -96,6 +101,20 @@ def split_training(
     return data.subset(train_rows), data.subset(val_rows)
 
 
+def validation_sample(
+    validation: ConfigurationPoints, normalisation: Normalisation, settings: TrainSettings
+) -> np.ndarray:
+    """The fixed validation sample every epoch is scored on, so that epochs compare:
+    points_per_configuration points of each validation configuration, drawn from the
+    validation split's seed, normalised; (V, P, 3) float32."""
+    sample = validation.sample(
+        np.arange(len(validation)),
+        settings.points_per_configuration,
+        np.random.default_rng([settings.split_seed, 0x7A2]),
+    )
+    return normalisation.points(sample).astype(np.float32)
+
+
 def _check_pack(settings: Sequence[TrainSettings]) -> None:
     if not settings:
         raise TdcrError("train_models: no settings to train")
@@ -149,13 +168,7 @@ def train_models(
     val_inputs = torch.as_tensor(
         normalisation.inputs(validation.displacements), dtype=torch.float32
     )
-    val_points = normalisation.points(
-        validation.sample(
-            np.arange(len(validation)),
-            first.points_per_configuration,
-            np.random.default_rng([first.split_seed, 0x7A2]),
-        )
-    ).astype(np.float32)[None]
+    val_points = validation_sample(validation, normalisation, first)[None]
     jacobian = normalisation.log_jacobian
     batch, per_configuration = first.batch_configurations, first.points_per_configuration
     steps_per_epoch = -(-len(training) // batch)

@@ -21,7 +21,11 @@ from tdcr_mdn.errors import TdcrError
 from tdcr_mdn.mdn.data import ConfigurationPoints, fit_normalisation
 from tdcr_mdn.mdn.model import MixtureDensityNetwork, mixture_log_density
 from tdcr_mdn.mdn.settings import TrainSettings
-from tdcr_mdn.mdn.train import FINAL_LEARNING_RATE_FRACTION, split_training
+from tdcr_mdn.mdn.train import (
+    FINAL_LEARNING_RATE_FRACTION,
+    split_training,
+    validation_sample,
+)
 from tdcr_mdn.mdn.trained import TrainedModel
 
 
@@ -77,16 +81,7 @@ def train_reference(
     val_inputs = torch.as_tensor(
         normalisation.inputs(validation.displacements), dtype=torch.float32
     )
-    val_points = torch.as_tensor(
-        normalisation.points(
-            validation.sample(
-                np.arange(len(validation)),
-                settings.points_per_configuration,
-                np.random.default_rng([settings.split_seed, 0x7A2]),
-            )
-        ),
-        dtype=torch.float32,
-    )
+    val_points = torch.from_numpy(validation_sample(validation, normalisation, settings))
     jacobian = normalisation.log_jacobian
     history: dict[str, list[float]] = {
         "train_nll": [],
